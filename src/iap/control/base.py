@@ -1,0 +1,65 @@
+"""The one small interface every outer controller implements.
+
+An outer controller maps the platform's state and reference to the 6-D wrench
+u0 = (F0, tau0) in the body frame {F1}, inside the admissible set U (eq. 6). The
+simulation loop calls ``compute`` at the controller's own rate (``rate_hz``).
+To add a controller: subclass :class:`OuterController`, set ``kind``, implement
+``compute``, and register it in :mod:`iap.control.registry`.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class PlatformState:
+    """State of the platform as the outer loop sees it (eqs. 1-2).
+
+    Position and velocity are of the whole system's centre of mass (the paper's p0,
+    v0), world NED; R is world from body; w is the body angular velocity.
+    """
+
+    t_s: float
+    p_m: np.ndarray
+    v_mps: np.ndarray
+    R: np.ndarray
+    w_radps: np.ndarray
+
+
+@dataclass(frozen=True)
+class Reference:
+    """Desired configuration of the system's centre of mass, with derivatives.
+
+    A constant target has zero derivatives; time-varying references fill them in.
+    """
+
+    p_m: np.ndarray
+    R: np.ndarray
+    v_mps: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    a_mps2: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    u0_body: np.ndarray  # (6,) (F0 in N, tau0 in N m), body frame {F1}, inside U
+    u0_unclipped_body: np.ndarray  # (6,) what the law asked for before projection into U
+    info: dict = field(default_factory=dict)
+
+
+class OuterController(ABC):
+    kind: str = ""
+
+    def reset(self) -> None:  # noqa: B027 - optional hook, stateless controllers skip it
+        """Forget internal state (integrators, warm starts) before a new run."""
+
+    @abstractmethod
+    def compute(self, state: PlatformState, ref: Reference) -> ControlOutput:
+        """Wrench for this outer-loop step; must lie in U."""
+
+    def stats(self) -> dict | None:
+        """Solver statistics for summary.json (optimising controllers); None otherwise."""
+        return None

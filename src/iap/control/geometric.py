@@ -1,0 +1,92 @@
+"""The `geometric` outer controller: the terminal laws (9), (10), (13), (14) on their own.
+
+Attitude (section 3.2.1), with R_e = R_d^T R0 and e_R = 1/2 (R_e - R_e^T)^vee:
+    w_d = -k1 e_R                                           (9)
+    tau0 = -k2 M_t (w0 - w_d) + w0 x M_t w0 + M_t dw_d/dt    (10)
+Position (section 3.2.2), with p_e = p0 - p_d:
+    v_d = v_ref - k3 p_e                                     (13)
+    F0 = R0^T m_t (-k4 (v0 - v_d) - g e3 + dv_d/dt)          (14)
+(14) is written in NED, where gravity is +g e3, so hover is F0 = -R0^T m_t g e3.
+Beyond the paper: |v_d - v_ref| is capped at speed_max_mps (``saturate_velocity``) so
+the stand-alone law respects the speed bound from large errors; the output is
+projected into U.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from iap.control.base import ControlOutput, OuterController, PlatformState, Reference
+from iap.model.platform import PlatformModel
+from iap.model.wrench_set import WrenchBounds
+from iap.so3 import E3, vee
+
+
+def attitude_terminal_law(
+    R: np.ndarray, w: np.ndarray, R_d: np.ndarray, M_t: np.ndarray, k1: float, k2: float
+) -> np.ndarray:
+    """tau0 of (9)-(10) for a constant desired attitude R_d (body frame, N m)."""
+    R_e = R_d.T @ R
+    e_R = vee(R_e)
+    w_d = -k1 * e_R
+    # d/dt e_R = 1/2 (tr(R_e) I - R_e^T) w0   (R_e' = R_e w0^ for constant R_d)
+    e_R_dot = 0.5 * (np.trace(R_e) * np.eye(3) - R_e.T) @ w
+    w_d_dot = -k1 * e_R_dot
+    return -k2 * M_t @ (w - w_d) + np.cross(w, M_t @ w) + M_t @ w_d_dot
+
+
+def position_terminal_law(
+    p: np.ndarray,
+    v: np.ndarray,
+    R: np.ndarray,
+    ref: Reference,
+    m_t: float,
+    g: float,
+    k3: float,
+    k4: float,
+    speed_cap_mps: float | None,
+) -> np.ndarray:
+    """F0 of (13)-(14), body frame (N); optional cap on the commanded relative speed."""
+    p_e = p - ref.p_m
+    v_rel = v - ref.v_mps
+    v_d_rel = -k3 * p_e
+    v_d_rel_dot = -k3 * v_rel
+    if speed_cap_mps is not None:
+        dist = float(np.linalg.norm(p_e))
+        if k3 * dist > speed_cap_mps:
+            n = p_e / dist
+            v_d_rel = -speed_cap_mps * n
+            # d/dt (p_e / |p_e|) = (I - n n^T) p_e' / |p_e|
+            v_d_rel_dot = -speed_cap_mps * (v_rel - n * (n @ v_rel)) / dist
+    v_d = ref.v_mps + v_d_rel
+    v_d_dot = ref.a_mps2 + v_d_rel_dot
+    F_world = m_t * (-k4 * (v - v_d) - g * E3 + v_d_dot)
+    return R.T @ F_world
+
+
+class GeometricController(OuterController):
+    kind = "geometric"
+
+    def __init__(self, model: PlatformModel, bounds: WrenchBounds, gains, speed_max_mps: float):
+        self.model, self.bounds, self.gains = model, bounds, gains
+        self._M_t = model.inertia_total_kgm2
+        self._speed_cap = speed_max_mps if gains.saturate_velocity else None
+
+    def compute(self, state: PlatformState, ref: Reference) -> ControlOutput:
+        g = self.gains
+        F0 = position_terminal_law(
+            state.p_m,
+            state.v_mps,
+            state.R,
+            ref,
+            self.model.mass_total_kg,
+            self.model.gravity_mps2,
+            g.k3_per_s,
+            g.k4_per_s,
+            self._speed_cap,
+        )
+        tau0 = attitude_terminal_law(
+            state.R, state.w_radps, ref.R, self._M_t, g.k1_per_s, g.k2_per_s
+        )
+        u = np.concatenate([F0, tau0])
+        return ControlOutput(self.bounds.project(u, state.R), u)

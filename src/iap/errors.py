@@ -1,0 +1,20 @@
+"""Error hierarchy. Every message names the field, what was expected and what came."""
+
+from __future__ import annotations
+
+
+class IapError(Exception):
+    """Base of all errors iap raises on purpose (the CLI prints them as one line)."""
+
+
+class ScenarioError(IapError):
+    """A scenario (file or object) is invalid."""
+
+    def __init__(self, field: str, expected: str, got: object, source: str | None = None):
+        self.field, self.expected, self.got, self.source = field, expected, got, source
+        where = f"{source}: " if source else ""
+        super().__init__(f"{where}field '{field}': expected {expected}, got {got!r}")
+
+
+class ModelError(ScenarioError):
+    """The platform described cannot be built into a valid model (e.g. rank of B < 6)."""

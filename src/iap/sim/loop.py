@@ -1,0 +1,222 @@
+"""The simulation loop: plant, sub-UAV attitude loops, allocation and outer controller.
+
+Multi-rate, all on one fixed physics step dt (default 1 ms):
+- every outer period (``controller.rate_hz``): read the state, compute u0, allocate it
+  to (R_i, T_i) and log one row;
+- every inner period (``sub_uav_control.rate_hz``): each sub-UAV's attitude torque;
+- every physics step: the disturbance and one RKMK4 step of the full plant.
+The run ends at ``duration_s``, or early when the state diverges (status "diverged")
+or something raises (status "error"); the log is flushed either way.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from iap.allocation.min_norm import MinNormAllocator
+from iap.control.base import PlatformState, Reference
+from iap.control.registry import make_controller
+from iap.control.sub_uav_attitude import SubUavAttitudeController
+from iap.dynamics.disturbance import DisturbanceModel
+from iap.dynamics.full_plant import FullPlant, PlantInputs
+from iap.errors import ScenarioError
+from iap.model.platform import PlatformModel
+from iap.model.wrench_set import WrenchBounds
+from iap.scenario.schema import Scenario
+from iap.sim.trajectory_log import TrajectoryLog
+from iap.so3 import matrix_from_rotvec, quat_wxyz_from_matrix
+
+
+@dataclass
+class RunCounters:
+    """What the loop counts besides the trajectory (goes into summary.json)."""
+
+    outer_steps: int = 0
+    alloc_outside_cone_steps: int = 0
+    alloc_outside_thrust_steps: int = 0
+    joint_limit_contact_s: float = 0.0
+    max_orthonormality_error: float = 0.0
+    diverged_reason: str | None = None
+    error: str | None = None
+
+
+@dataclass
+class SimResult:
+    scenario: Scenario
+    controller_kind: str
+    trajectory: dict[str, np.ndarray]
+    counters: RunCounters
+    wall_time_s: float
+    simulated_s: float
+    controller_stats: dict | None = None
+    extra: dict = field(default_factory=dict)
+
+
+def steps_per_period(rate_hz: float, dt_s: float, field_name: str) -> int:
+    """Loop period in physics steps; the rate must divide the physics rate."""
+    k = 1.0 / (rate_hz * dt_s)
+    if abs(k - round(k)) > 1e-6 or round(k) < 1:
+        raise ScenarioError(
+            field_name,
+            f"a rate that divides the physics rate {1.0 / dt_s:g} Hz",
+            rate_hz,
+        )
+    return int(round(k))
+
+
+class Simulation:
+    """Everything one run needs, built from a scenario (readable top to bottom)."""
+
+    def __init__(self, scenario: Scenario):
+        self.scenario = sc = scenario
+        self.model = PlatformModel.from_scenario(sc)
+        self.bounds = WrenchBounds.from_limits(
+            sc.limits, self.model.mass_total_kg, self.model.gravity_mps2
+        )
+        self.plant = FullPlant(
+            self.model,
+            sc.simulation.joint_limit_stiffness_nm_per_rad,
+            sc.simulation.joint_limit_damping_nms_per_rad,
+        )
+        self.controller = make_controller(sc.controller.kind, sc, self.model, self.bounds)
+        self.allocator = MinNormAllocator(self.model)
+        self.attitude = SubUavAttitudeController(
+            self.model.sub_inertia_kgm2,
+            self.model.sub_torque_max_nm,
+            sc.sub_uav_control.natural_frequency_radps,
+            sc.sub_uav_control.damping_ratio,
+        )
+        self.dt = sc.simulation.physics_step_s
+        self.outer_every = steps_per_period(sc.controller.rate_hz, self.dt, "controller.rate_hz")
+        self.inner_every = steps_per_period(
+            sc.sub_uav_control.rate_hz, self.dt, "sub_uav_control.rate_hz"
+        )
+        self.disturbance = DisturbanceModel(sc.disturbance, sc.duration_s, sc.simulation.seed)
+        self.R_target = matrix_from_rotvec(sc.target.attitude_rotvec_rad)
+        self.p_target_mp = np.array(sc.target.position_m, dtype=float)
+
+    def reference(self, t_s: float) -> Reference:
+        """Target of the system's COM: the MP-centre target moved by R_d w_c."""
+        return Reference(
+            p_m=self.p_target_mp + self.R_target @ self.model.com_in_mp_m, R=self.R_target
+        )
+
+    def initial_state(self):
+        """The scenario's [initial] state, sub-UAVs trimmed to the hover wrench.
+
+        Each sub-UAV starts at the attitude and thrust the allocation gives for the
+        hover wrench at the initial attitude (as after a stabilised take-off).
+        """
+        ini = self.scenario.initial
+        R0 = matrix_from_rotvec(ini.attitude_rotvec_rad)
+        hover_force_body = R0.T @ np.array([0.0, 0.0, -self.model.hover_thrust_total_n])
+        trim = self.allocator.allocate(np.concatenate([hover_force_body, np.zeros(3)]), R0)
+        return self.plant.initial_state(
+            ini.position_m,
+            R0,
+            ini.velocity_mps,
+            ini.angular_velocity_radps,
+            sub_attitudes=trim.attitude_cmd,
+            thrust_n=self.plant.saturate_thrust(trim.thrust_n),
+        )
+
+    def run(
+        self, csv_path: Path | None = None, progress: Callable[[float], None] | None = None
+    ) -> SimResult:
+        sc, plant, n = self.scenario, self.plant, self.model.n
+        log = TrajectoryLog(n, csv_path)
+        counters = RunCounters()
+        self.controller.reset()
+        state = self.initial_state()
+        n_steps = int(round(sc.duration_s / self.dt))
+        q_target = quat_wxyz_from_matrix(self.R_target)
+        lim = sc.simulation
+        thrust_cmd = plant.unpack(state.x)[4].copy()
+        R_cmd = state.R[1:].copy()
+        sub_torque = np.zeros((n, 3))
+        disturbance = np.zeros(6)
+        wall0 = time.perf_counter()
+        k = 0
+        try:
+            for k in range(n_steps + 1):
+                t = k * self.dt
+                if k % self.inner_every == 0:
+                    if np.any(plant.contact_torque_on_sub_mp_frame(state)):
+                        counters.joint_limit_contact_s += self.inner_every * self.dt
+                if k % self.outer_every == 0:
+                    p_mp = plant.mp_position_m(state)
+                    v_mp = plant.mp_velocity_mps(state)
+                    if not (np.all(np.isfinite(state.x)) and np.all(np.isfinite(state.R))):
+                        counters.diverged_reason = f"non-finite state at t = {t:.3f} s"
+                        break
+                    pos_err = float(np.linalg.norm(p_mp - self.p_target_mp))
+                    speed = float(np.linalg.norm(v_mp))
+                    if pos_err > lim.divergence_position_error_m or speed > lim.divergence_speed_mps:
+                        counters.diverged_reason = (
+                            f"position error {pos_err:.1f} m or speed {speed:.1f} m/s beyond "
+                            f"the divergence limits at t = {t:.3f} s"
+                        )
+                        break
+                    ps = PlatformState(
+                        t, state.x[0:3].copy(), state.x[3:6].copy(), state.R[0].copy(),
+                        state.x[6:9].copy(),
+                    )
+                    out = self.controller.compute(ps, self.reference(t))
+                    alloc = self.allocator.allocate(out.u0_body, state.R[0])
+                    thrust_cmd, R_cmd = alloc.thrust_n, alloc.attitude_cmd
+                    counters.outer_steps += 1
+                    counters.alloc_outside_cone_steps += int(alloc.outside_cone.any())
+                    counters.alloc_outside_thrust_steps += int(alloc.outside_thrust_range.any())
+                    log.append(
+                        self._row(t, state, p_mp, v_mp, out, R_cmd, disturbance, q_target)
+                    )
+                    if progress:
+                        progress(t)
+                if k == n_steps:
+                    break
+                if k % self.inner_every == 0:
+                    _, _, _, w_sub, _ = plant.unpack(state.x)
+                    sub_torque = self.attitude.torque(state.R[1:], w_sub, R_cmd)
+                disturbance = self.disturbance.step(t, self.dt)
+                state = plant.step(state, PlantInputs(thrust_cmd, sub_torque, disturbance), self.dt)
+        except Exception as exc:  # a run that raises still keeps its log
+            counters.error = f"{type(exc).__name__}: {exc}"
+        finally:
+            log.close()
+        counters.max_orthonormality_error = float(
+            np.max(np.abs(np.einsum("bji,bjk->bik", state.R, state.R) - np.eye(3)))
+        )
+        return SimResult(
+            scenario=sc,
+            controller_kind=self.controller.kind,
+            trajectory=log.as_dict(),
+            counters=counters,
+            wall_time_s=time.perf_counter() - wall0,
+            simulated_s=k * self.dt,
+            controller_stats=self.controller.stats(),
+        )
+
+    def _row(self, t, state, p_mp, v_mp, out, R_cmd, disturbance, q_target) -> np.ndarray:
+        o = self.plant.outputs(state)
+        R0 = state.R[0]
+        T = self.plant.unpack(state.x)[4]
+        parts = [
+            [t], p_mp, quat_wxyz_from_matrix(R0), v_mp, state.x[6:9], out.u0_body,
+            o.wrench_applied_body,
+        ]
+        for i in range(self.model.n):
+            parts += [
+                o.thrust_force_world_n[i], [T[i], np.degrees(o.joint_angle_rad[i])],
+                quat_wxyz_from_matrix(R_cmd[i]),
+            ]
+        excess_unclipped = self.bounds.excess(out.u0_unclipped_body, R0).max()
+        parts += [
+            disturbance, self.p_target_mp, q_target, self.bounds.excess(out.u0_body, R0),
+            [excess_unclipped, np.linalg.norm(o.contact_torque_mp_nm, axis=1).sum()],
+        ]
+        return np.concatenate([np.ravel(np.asarray(p, dtype=float)) for p in parts])

@@ -1,0 +1,155 @@
+"""Rotations on SO(3): hat/vee, exp/log, the attitude error of section 3.2.1.
+
+Conventions: a rotation matrix ``R_world_body`` maps body coordinates to world
+coordinates (NED world, FRD body). Quaternions name their component order:
+``wxyz`` (scalar first) or ``xyzw`` (scalar last, as scipy uses).
+
+Numerical hazards are handled where they arise:
+- exp/log near the identity use Taylor series below ``_SMALL_ANGLE_RAD`` (the series
+  terms dropped are below double precision there);
+- log near pi, where sin(theta) -> 0 makes the skew part useless, recovers the axis
+  from the symmetric part of R (R + I = 2 a a^T at exactly pi).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+# Below this angle the truncated series of sin(t)/t and (1 - cos t)/t^2 are exact to
+# double precision (the first dropped term is ~ t^6/5040 < 1e-27).
+_SMALL_ANGLE_RAD = 1e-4
+# Closer than this to pi, log uses the symmetric part of R for the axis.
+_NEAR_PI_RAD = 1e-3
+
+E3 = np.array([0.0, 0.0, 1.0])
+
+
+def hat(a: np.ndarray) -> np.ndarray:
+    """Skew-symmetric matrix a^ with a^ b = a x b (section 2 of the paper)."""
+    x, y, z = a
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def vee(A: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`hat` (uses the antisymmetric part of A)."""
+    return 0.5 * np.array([A[2, 1] - A[1, 2], A[0, 2] - A[2, 0], A[1, 0] - A[0, 1]])
+
+
+def exp_so3(phi: np.ndarray) -> np.ndarray:
+    """Rodrigues' formula: rotation matrix exp(phi^) of a rotation vector phi (rad)."""
+    phi = np.asarray(phi, dtype=float)
+    t2 = float(phi @ phi)
+    t = np.sqrt(t2)
+    if t < _SMALL_ANGLE_RAD:
+        a = 1.0 - t2 / 6.0 + t2 * t2 / 120.0
+        b = 0.5 - t2 / 24.0 + t2 * t2 / 720.0
+    else:
+        a = np.sin(t) / t
+        b = (1.0 - np.cos(t)) / t2
+    K = hat(phi)
+    return np.eye(3) + a * K + b * (K @ K)
+
+
+def log_so3(R: np.ndarray) -> np.ndarray:
+    """Rotation vector phi (rad, |phi| <= pi) with exp_so3(phi) == R."""
+    R = np.asarray(R, dtype=float)
+    cos_t = np.clip(0.5 * (np.trace(R) - 1.0), -1.0, 1.0)
+    t = np.arccos(cos_t)
+    w = vee(R)  # = sin(t) * axis
+    if t < _SMALL_ANGLE_RAD:
+        # sin(t)/t ~ 1 - t^2/6: phi = w / (sin t / t)
+        return w * (1.0 + t * t / 6.0)
+    if np.pi - t > _NEAR_PI_RAD:
+        return w * (t / np.sin(t))
+    # Near pi: R = I + sin t K + (1 - cos t) K^2 with K = a^, so
+    # (R + R^T)/2 - cos t I = (1 - cos t) a a^T; take the largest column for the axis.
+    S = 0.5 * (R + R.T) - cos_t * np.eye(3)
+    k = int(np.argmax(np.diag(S)))
+    axis = S[:, k] / np.sqrt(max(S[k, k], 1e-300))
+    # The sign of the axis comes from the (small but nonzero) skew part when present.
+    if axis @ w < 0.0:
+        axis = -axis
+    return t * axis
+
+
+def attitude_error(R_world_body: np.ndarray, R_world_body_d: np.ndarray) -> np.ndarray:
+    """Attitude error e_R = 1/2 (R_e - R_e^T)^vee with R_e = R_d^T R (section 3.2.1).
+
+    Expressed in the body frame; |e_R| = sin(angle of R_e).
+    """
+    R_e = R_world_body_d.T @ R_world_body
+    return vee(R_e)  # vee takes the antisymmetric part: vee(A) = 1/2 (A - A^T)^vee
+
+
+def attitude_error_angle_rad(R_world_body: np.ndarray, R_world_body_d: np.ndarray) -> float:
+    """Geodesic distance (rad) between two attitudes: angle of R_d^T R in [0, pi]."""
+    R_e = R_world_body_d.T @ R_world_body
+    return float(np.arccos(np.clip(0.5 * (np.trace(R_e) - 1.0), -1.0, 1.0)))
+
+
+def tilt_rad(R_world_body: np.ndarray) -> float:
+    """Angle between the body z axis and the world z axis: arccos(e3^T R e3)."""
+    return float(np.arccos(np.clip(R_world_body[2, 2], -1.0, 1.0)))
+
+
+def project_to_so3(R: np.ndarray) -> np.ndarray:
+    """Nearest rotation matrix (Frobenius norm) to R, by SVD."""
+    U, _, Vt = np.linalg.svd(R)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    return U @ D @ Vt
+
+
+def orthonormality_error(R: np.ndarray) -> float:
+    """max |R^T R - I|: how far R has drifted off SO(3)."""
+    return float(np.max(np.abs(R.T @ R - np.eye(3))))
+
+
+def rotation_minimal_from_e3(d: np.ndarray) -> np.ndarray:
+    """Rotation of least angle that maps e3 to the unit vector d (no twist about d).
+
+    Used to command each sub-UAV's attitude with the smallest rotation relative to the
+    MP (section 3.1: yaw of each sub-UAV is free; we choose zero twist). At d = -e3 the
+    axis is undefined; the x axis is used.
+    """
+    d = np.asarray(d, dtype=float)
+    c = float(np.clip(d[2], -1.0, 1.0))
+    axis = np.cross(E3, d)
+    s = float(np.linalg.norm(axis))
+    if s < 1e-12:
+        return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
+    return exp_so3(axis / s * np.arctan2(s, c))
+
+
+def matrix_from_rotvec(rotvec_rad) -> np.ndarray:
+    """Rotation matrix (world from body) from a rotation vector in rad."""
+    return exp_so3(np.asarray(rotvec_rad, dtype=float))
+
+
+def quat_wxyz_from_matrix(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w, x, y, z), w >= 0, of a rotation matrix."""
+    x, y, z, w = Rotation.from_matrix(R).as_quat()
+    q = np.array([w, x, y, z])
+    return q if w >= 0 else -q
+
+
+def matrix_from_quat_wxyz(q_wxyz) -> np.ndarray:
+    """Rotation matrix of a quaternion (w, x, y, z); normalised first."""
+    w, x, y, z = q_wxyz
+    return Rotation.from_quat([x, y, z, w]).as_matrix()
+
+
+def quat_xyzw_from_wxyz(q_wxyz) -> np.ndarray:
+    w, x, y, z = q_wxyz
+    return np.array([x, y, z, w])
+
+
+def quat_wxyz_from_xyzw(q_xyzw) -> np.ndarray:
+    x, y, z, w = q_xyzw
+    return np.array([w, x, y, z])
+
+
+def euler_rpy_deg_from_matrix(R: np.ndarray) -> np.ndarray:
+    """Roll, pitch, yaw (deg; intrinsic z-y-x, aerospace) for display only."""
+    yaw, pitch, roll = Rotation.from_matrix(R).as_euler("ZYX", degrees=True)
+    return np.array([roll, pitch, yaw])

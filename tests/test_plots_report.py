@@ -1,0 +1,177 @@
+"""Plots and HTML report of a run, on a synthetic trajectory with the documented columns."""
+
+from __future__ import annotations
+
+import base64
+import csv
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from iap.analysis.plots import attitude_error_deg, load_trajectory, make_plots, rpy_deg
+from iap.analysis.report import write_report
+from iap.errors import IapError
+
+N_SUB = 3
+N_ROWS = 200
+WRENCH = ("fx_n", "fy_n", "fz_n", "tx_nm", "ty_nm", "tz_nm")
+CONE_DEG = [30.0, 35.0, 40.0]
+LIMITS = {
+    "torque_norm_max_nm": 5.0,
+    "force_horizontal_max_n": 20.0,
+    "force_vertical_max_n": 20.0,
+    "force_frame": "world",
+}
+
+
+def _quat_columns(traj: dict, prefix: str, rot: Rotation) -> None:
+    x, y, z, w = rot.as_quat().T  # scipy: scalar last; the CSV: scalar first
+    traj.update({f"{prefix}w": w, f"{prefix}x": x, f"{prefix}y": y, f"{prefix}z": z})
+
+
+def synthetic_trajectory(n_rows: int = N_ROWS, n_sub: int = N_SUB) -> dict[str, np.ndarray]:
+    """The paper's simulation test (start (2, 0.05, 10) m, goal 0, attitude +-0.6 rad), smooth."""
+    t = np.linspace(0.0, 10.0, n_rows)
+    s = 1.0 - np.exp(-0.6 * t)  # progress 0 -> ~1
+    p0 = np.array([2.0, 0.05, 10.0])
+    axis = np.array([1.0, 1.0, 0.0]) / np.sqrt(2.0)
+    traj: dict[str, np.ndarray] = {"t_s": t}
+    p = p0 * (1.0 - s)[:, None]
+    for k, c in enumerate("xyz"):
+        traj[f"p_{c}_m"] = p[:, k]
+        traj[f"v_{c}_mps"] = np.gradient(p[:, k], t)
+        traj[f"w_{c}_radps"] = 0.1 * np.sin(t + k)
+        traj[f"pd_{c}_m"] = np.zeros_like(t)
+    _quat_columns(traj, "q_", Rotation.from_rotvec(np.outer(0.6 * (1 - 2 * s), axis)))
+    _quat_columns(traj, "qd_", Rotation.from_rotvec(np.tile(-0.6 * axis, (n_rows, 1))))
+    for k, suffix in enumerate(WRENCH):
+        traj[f"u_cmd_{suffix}"] = 3.0 * np.sin(0.5 * t + k)
+        traj[f"u_app_{suffix}"] = 3.0 * np.sin(0.5 * t + k - 0.2)
+        traj[f"d_{suffix}"] = 0.1 * np.cos(t + k)
+    for i in range(1, n_sub + 1):
+        phase = 2 * np.pi * i / n_sub
+        for k, c in enumerate("xyz"):
+            traj[f"f{i}_{c}_n"] = 5.0 * np.cos(t + phase + k)
+        traj[f"thrust{i}_n"] = 10.0 + np.sin(t + phase)
+        traj[f"joint{i}_deg"] = 20.0 + 15.0 * np.sin(0.7 * t + phase)
+        cmd = Rotation.from_euler(
+            "ZYX", np.column_stack([20 * s, 10 * np.sin(t), 5 + 0 * t]), degrees=True
+        )
+        _quat_columns(traj, f"cmd{i}_q_", cmd)
+    traj["u_excess_torque_nm"] = np.sin(t) - 0.5
+    traj["u_excess_fh_n"] = -2.0 + 3.0 * np.exp(-t)
+    traj["u_excess_fz_n"] = -1.0 + 0 * t
+    return traj
+
+
+def write_csv(traj: dict[str, np.ndarray], path: Path) -> None:
+    names = list(traj)
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(names)
+        w.writerows(zip(*(map(repr, map(float, traj[n])) for n in names), strict=True))
+
+
+@pytest.fixture
+def traj(tmp_path: Path) -> dict[str, np.ndarray]:
+    original = synthetic_trajectory()
+    write_csv(original, tmp_path / "trajectory.csv")
+    return original
+
+
+def test_load_trajectory_round_trip(traj, tmp_path):
+    loaded = load_trajectory(tmp_path / "trajectory.csv")
+    assert list(loaded) == list(traj)
+    for name, values in traj.items():
+        assert loaded[name].shape == (N_ROWS,)
+        np.testing.assert_array_equal(loaded[name], values, err_msg=name)
+
+
+def test_load_trajectory_ragged_row_fails(tmp_path):
+    path = tmp_path / "bad.csv"
+    path.write_text("t_s,p_x_m\n0.0,1.0\n0.1\n")
+    with pytest.raises(IapError, match="line 3: expected 2 fields, got 1"):
+        load_trajectory(path)
+
+
+def test_quaternions_are_scalar_first_and_euler_is_rpy():
+    c, sn = np.cos(np.radians(15.0)), np.sin(np.radians(15.0))
+    q_wxyz = np.array([[c, 0.0, 0.0, sn], [c, sn, 0.0, 0.0], [np.nan, 0, 0, 0], [0.0, 0, 0, 0]])
+    rpy = rpy_deg(q_wxyz)
+    np.testing.assert_allclose(rpy[:2], [[0.0, 0.0, 30.0], [30.0, 0.0, 0.0]], atol=1e-9)
+    assert np.isnan(rpy[2:]).all()  # invalid rows are blanked, not identity
+    err = attitude_error_deg(q_wxyz[:2], q_wxyz[[1, 1]])
+    np.testing.assert_allclose(err, [np.degrees(np.arccos(c * c)) * 2, 0.0], atol=1e-9)
+
+
+def test_make_plots_and_report(traj, tmp_path):
+    loaded = load_trajectory(tmp_path / "trajectory.csv")
+    out = tmp_path / "out"
+    plots = make_plots(
+        loaded,
+        out,
+        obstacles=[((1.0, 0.05, 5.0), 1.0)],
+        limits=LIMITS,
+        n_sub_uavs=N_SUB,
+        joint_cone_deg=CONE_DEG,
+    )
+    names = {p.name for p in plots}
+    assert names == {
+        "path3d.png",
+        "position.png",
+        "attitude.png",
+        "sub_uav1_attitude.png",
+        "wrench.png",
+        "joints.png",
+    }
+    for p in plots:
+        data = p.read_bytes()
+        assert data.startswith(b"\x89PNG\r\n\x1a\n"), p
+        assert len(data) > 5_000, (p, len(data))
+
+    summary = {
+        "scenario": "paper_sim",
+        "controller": {"name": "gmpc", "horizon": 10},
+        "status": "diverged",
+        "final_position_error_m": 3.14159265,
+        "steps": 200,
+        "note": "<script>alert(1)</script>",
+        "solver": {"name": "clarabel", "max_solve_time_s": 0.0123456, "failures": None},
+    }
+    report = write_report(
+        out,
+        summary,
+        plots,
+        title="IAP run <1>",
+        extra_sections=[("Notes", "<p>extra &amp; more</p>")],
+    )
+    text = report.read_text(encoding="utf-8")
+    for p in plots:
+        assert "data:image/png;base64," + base64.b64encode(p.read_bytes()).decode() in text
+    assert "Fig. 3" in text and "Fig. 6" in text
+    assert ">diverged</span>" in text and "#c62828" in text
+    assert "&lt;script&gt;alert(1)&lt;/script&gt;" in text and "<script>" not in text
+    assert "IAP run &lt;1&gt;" in text
+    assert ">3.142<" in text and ">0.01235<" in text and "\u2014" in text
+    assert "paper_sim" in text and "gmpc" in text
+    assert "<h2>Notes</h2>\n<p>extra &amp; more</p>" in text
+
+
+def test_make_plots_rejects_wrong_number_of_cone_limits(traj, tmp_path):
+    with pytest.raises(IapError, match="expected 3 values .* got 2"):
+        make_plots(traj, tmp_path, n_sub_uavs=N_SUB, joint_cone_deg=[30.0, 30.0])
+
+
+def test_make_plots_survives_a_diverged_run(traj, tmp_path):
+    for values in traj.values():
+        values[-30:] = np.nan  # the run blew up: last rows are NaN
+    plots = make_plots(traj, tmp_path, n_sub_uavs=N_SUB, joint_cone_deg=CONE_DEG)
+    assert len(plots) == 6 and all(p.stat().st_size > 5_000 for p in plots)
+
+
+def test_make_plots_rejects_an_empty_trajectory(traj, tmp_path):
+    empty = {name: values[:0] for name, values in traj.items()}
+    with pytest.raises(IapError, match="at least one row, got 0"):
+        make_plots(empty, tmp_path, n_sub_uavs=N_SUB, joint_cone_deg=CONE_DEG)
