@@ -54,19 +54,22 @@ def exp_so3(phi: np.ndarray) -> np.ndarray:
 def log_so3(R: np.ndarray) -> np.ndarray:
     """Rotation vector phi (rad, |phi| <= pi) with exp_so3(phi) == R."""
     R = np.asarray(R, dtype=float)
-    cos_t = np.clip(0.5 * (np.trace(R) - 1.0), -1.0, 1.0)
-    t = np.arccos(cos_t)
+    cos_t = 0.5 * (np.trace(R) - 1.0)
     w = vee(R)  # = sin(t) * axis
+    sin_t = float(np.linalg.norm(w))
+    # atan2 keeps full precision at both ends, where arccos(cos t) loses half the digits
+    t = float(np.arctan2(sin_t, cos_t))
     if t < _SMALL_ANGLE_RAD:
         # sin(t)/t ~ 1 - t^2/6: phi = w / (sin t / t)
         return w * (1.0 + t * t / 6.0)
     if np.pi - t > _NEAR_PI_RAD:
-        return w * (t / np.sin(t))
+        return w * (t / sin_t)
     # Near pi: R = I + sin t K + (1 - cos t) K^2 with K = a^, so
     # (R + R^T)/2 - cos t I = (1 - cos t) a a^T; take the largest column for the axis.
+    cos_t = max(cos_t, -1.0)
     S = 0.5 * (R + R.T) - cos_t * np.eye(3)
     k = int(np.argmax(np.diag(S)))
-    axis = S[:, k] / np.sqrt(max(S[k, k], 1e-300))
+    axis = S[:, k] / np.linalg.norm(S[:, k])  # S[:, k] = (1 - cos t) a_k a
     # The sign of the axis comes from the (small but nonzero) skew part when present.
     if axis @ w < 0.0:
         axis = -axis

@@ -1,0 +1,87 @@
+"""SO(3) tools: exp/log round trips near 0 and near pi, errors, quaternions."""
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from iap import so3
+
+unit = st.tuples(*[st.floats(-1, 1)] * 3).filter(lambda v: np.linalg.norm(v) > 1e-3)
+
+
+def _axis(v):
+    v = np.array(v)
+    return v / np.linalg.norm(v)
+
+
+@settings(max_examples=300)
+@given(unit, st.floats(0.0, 1e-3))
+def test_exp_log_round_trip_near_identity(v, angle):
+    phi = _axis(v) * angle
+    R = so3.exp_so3(phi)
+    assert so3.orthonormality_error(R) < 1e-15
+    np.testing.assert_allclose(so3.log_so3(R), phi, atol=1e-15, rtol=1e-12)
+
+
+@settings(max_examples=300)
+@given(unit, st.floats(np.pi - 1e-2, np.pi - 1e-9))
+def test_exp_log_round_trip_near_pi(v, angle):
+    phi = _axis(v) * angle
+    R = so3.exp_so3(phi)
+    back = so3.log_so3(R)
+    # log is unique below pi; compare rotations and the vector itself
+    np.testing.assert_allclose(so3.exp_so3(back), R, atol=1e-12)
+    np.testing.assert_allclose(back, phi, atol=1e-6)
+
+
+@given(unit, st.floats(0.0, np.pi))
+def test_log_exp_round_trip_all_angles(v, angle):
+    R = so3.exp_so3(_axis(v) * angle)
+    np.testing.assert_allclose(so3.exp_so3(so3.log_so3(R)), R, atol=1e-12)
+
+
+def test_log_at_exactly_pi():
+    for axis in np.eye(3):
+        R = so3.exp_so3(np.pi * axis)
+        phi = so3.log_so3(R)
+        assert abs(np.linalg.norm(phi) - np.pi) < 1e-12
+        np.testing.assert_allclose(so3.exp_so3(phi), R, atol=1e-12)
+
+
+@given(st.tuples(*[st.floats(-10, 10)] * 3), st.tuples(*[st.floats(-10, 10)] * 3))
+def test_hat_is_cross_product_and_vee_inverts_it(a, b):
+    a, b = np.array(a), np.array(b)
+    np.testing.assert_allclose(so3.hat(a) @ b, np.cross(a, b), atol=1e-12)
+    np.testing.assert_allclose(so3.vee(so3.hat(a)), a)
+
+
+@given(unit, st.floats(0.0, np.pi / 2 - 1e-3))
+def test_attitude_error_is_sine_of_angle_about_the_axis(v, angle):
+    """e_R of section 3.2.1 for R = R_d exp(angle a^) is sin(angle) a (body frame)."""
+    R_d = so3.exp_so3([0.3, -0.2, 1.0])
+    a = _axis(v)
+    R = R_d @ so3.exp_so3(angle * a)
+    np.testing.assert_allclose(so3.attitude_error(R, R_d), np.sin(angle) * a, atol=1e-12)
+    assert abs(so3.attitude_error_angle_rad(R, R_d) - angle) < 1e-7
+
+
+@given(unit, st.floats(0.0, np.pi))
+def test_quaternion_round_trip_scalar_first(v, angle):
+    R = so3.exp_so3(_axis(v) * angle)
+    q = so3.quat_wxyz_from_matrix(R)
+    assert q[0] >= 0 and abs(np.linalg.norm(q) - 1) < 1e-12
+    assert abs(q[0] - np.cos(angle / 2)) < 1e-9  # scalar first
+    np.testing.assert_allclose(so3.matrix_from_quat_wxyz(q), R, atol=1e-12)
+    np.testing.assert_allclose(
+        so3.quat_wxyz_from_xyzw(so3.quat_xyzw_from_wxyz(q)), q
+    )
+
+
+@given(unit)
+def test_minimal_rotation_maps_e3_without_twist(v):
+    d = _axis(v)
+    R = so3.rotation_minimal_from_e3(d)
+    np.testing.assert_allclose(R @ so3.E3, d, atol=1e-12)
+    # least angle: the rotation angle equals the angle between e3 and d
+    angle = np.linalg.norm(so3.log_so3(R))
+    assert abs(angle - np.arccos(np.clip(d[2], -1, 1))) < 1e-7
