@@ -139,12 +139,16 @@ class FullPlant:
 
     def step(self, state: PlantState, u: PlantInputs, dt: float) -> PlantState:
         """Advance one fixed physics step with RKMK4 (rotations stay on SO(3))."""
-        T_target = self.saturate_thrust(u.thrust_cmd_n)
+        return self.advance(state, u, dt, 1)
+
+    def advance(self, state: PlantState, u: PlantInputs, dt: float, n_steps: int) -> PlantState:
+        """Advance ``n_steps`` fixed steps with the inputs held (compiled loop)."""
+        T_target = self.saturate_thrust(np.asarray(u.thrust_cmd_n, dtype=float))
         x = state.x
         if not self._has_lag.all():  # no lag: thrust follows the (saturated) command
             x = x.copy()
             x[9 + 3 * self.n :][~self._has_lag] = T_target[~self._has_lag]
-        R_new, x_new = kernel.rkmk4_step(
+        R_new, x_new = kernel.rkmk4_advance(
             state.R,
             x,
             self.n,
@@ -153,8 +157,9 @@ class FullPlant:
             np.ascontiguousarray(u.disturbance_body, dtype=float),
             T_target,
             float(dt),
+            int(n_steps),
         )
-        return PlantState(R_new, x_new, state.t_s + dt)
+        return PlantState(R_new, x_new, state.t_s + n_steps * dt)
 
     def contact_torque_on_sub_mp_frame(self, state: PlantState) -> np.ndarray:
         """(n, 3) torque of each joint limit on its sub-UAV, MP frame (0 inside the cone)."""
