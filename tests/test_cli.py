@@ -1,0 +1,145 @@
+"""The `iap` CLI end to end: the paper's scenarios, outputs, and bad input."""
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from iap.cli.app import main
+from iap.scenario.loader import builtin_text
+from iap.sim.trajectory_log import trajectory_columns
+
+SUMMARY_KEYS = {
+    "scenario", "controller", "n_sub_uavs", "duration_s", "status", "converged",
+    "settling_time_s", "final_position_error_m", "final_attitude_error_deg", "max_speed_mps",
+    "min_obstacle_clearance_m", "max_input_violation", "max_joint_angle_deg",
+    "joint_limit_contact_s", "max_thrust_n", "min_thrust_n", "wall_time_s", "realtime_factor",
+}
+
+
+def run_cli(*args) -> tuple[int, str]:
+    proc = subprocess.run(
+        [sys.executable, "-m", "iap.cli.app", *args], capture_output=True, text=True, timeout=600
+    )
+    return proc.returncode, proc.stdout + proc.stderr
+
+
+def test_paper_flight_geometric_converges(tmp_path):
+    code, out = run_cli("run", "paper-flight", "--controller", "geometric", "--out", str(tmp_path))
+    assert code == 0, out
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert SUMMARY_KEYS <= s.keys()
+    assert s["scenario"] == "paper-flight" and s["controller"] == "geometric"
+    assert s["n_sub_uavs"] == 3 and s["status"] == "converged" and s["converged"]
+    assert 6.5 <= s["settling_time_s"] <= 20.0  # 13 m at <= 2 m/s takes >= 6.5 s
+    assert s["final_position_error_m"] < 0.1 and s["final_attitude_error_deg"] < 2.0
+    assert s["max_speed_mps"] <= 2.0 + 1e-3
+    assert s["max_input_violation"] < 0.5  # applied wrench: the inner loops lag the command
+    assert s["max_joint_angle_deg"] < 55.0 and s["joint_limit_contact_s"] == 0.0
+    assert s["min_obstacle_clearance_m"] is None
+    header = (tmp_path / "trajectory.csv").read_text().splitlines()[0].split(",")
+    assert header == trajectory_columns(3)
+    for f in ("report.html", "path3d.png", "position.png", "attitude.png",
+              "sub_uav1_attitude.png", "wrench.png", "joints.png"):
+        assert (tmp_path / f).stat().st_size > 1000, f
+    html = (tmp_path / "report.html").read_text()
+    assert "converged" in html and html.count("data:image/png;base64") == 6
+
+
+def test_paper_sim_geometric_runs_with_disturbances_and_obstacle(tmp_path):
+    code, out = run_cli(
+        "run", "paper-sim", "--controller", "geometric", "--out", str(tmp_path), "--no-plots"
+    )
+    assert code == 0, out
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["n_sub_uavs"] == 6 and s["status"] in ("converged", "not_converged")
+    # The geometric law ignores the obstacle, which sits on the straight path: it is
+    # the MPC's job (issue 3) to keep clear. Here: the clearance is computed and negative.
+    assert s["min_obstacle_clearance_m"] is not None and s["min_obstacle_clearance_m"] < 0.0
+    assert s["final_position_error_m"] < 0.2
+    header = (tmp_path / "trajectory.csv").read_text().splitlines()[0].split(",")
+    assert "f6_z_n" in header and "joint6_deg" in header
+
+
+def test_diverged_run_stops_cleanly_and_keeps_its_log(tmp_path):
+    text = builtin_text("paper-flight").replace(
+        "thrust_max_n = 35.0", "thrust_max_n = 15.0"  # 45 N total < 61 N weight: falls
+    ).replace("divergence_position_error_m", "x")
+    f = tmp_path / "weak.toml"
+    f.write_text(text + "\n")
+    code, out = run_cli("run", str(f), "--out", str(tmp_path / "o"), "--no-plots")
+    assert code == 0, out
+    s = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert s["status"] == "diverged" and not s["converged"] and "divergence" in s["message"]
+    rows = (tmp_path / "o" / "trajectory.csv").read_text().splitlines()
+    assert len(rows) > 10 and s["simulated_s"] < s["duration_s"]
+
+
+BAD = [
+    ("missing", "torque_norm_max_nm = 6.0", "# removed", r"limits\.torque_norm_max_nm.*required"),
+    ("unknown", "[limits]", "[limits]\ncolour = 3", r"limits\.colour.*unknown field"),
+    ("shape", "position_m = [0.5, 0.0, 0.0]", "position_m = [0.5, 0.0]", r"sub_uav\[0\]\.position_m"),
+    ("negative mass", "mass_kg = 1.58                            # kg [paper, Table 1]",
+     "mass_kg = -1.0", r"sub_uav\[0\]\.mass_kg.*greater than 0.*-1"),
+    ("inertia not SPD", "inertia_kgm2 = [[0.03, 0.0, 0.0], [0.0, 0.03, 0.0], [0.0, 0.0, 0.05]]",
+     "inertia_kgm2 = [[0.03, 0.0, 0.0], [0.0, -0.03, 0.0], [0.0, 0.0, 0.05]]",
+     r"platform\.inertia_kgm2.*positive definite"),
+    ("inertia not symmetric", "inertia_kgm2 = [[0.03, 0.0, 0.0], [0.0, 0.03, 0.0], [0.0, 0.0, 0.05]]",
+     "inertia_kgm2 = [[0.03, 0.01, 0.0], [0.0, 0.03, 0.0], [0.0, 0.0, 0.05]]",
+     r"platform\.inertia_kgm2.*symmetric"),
+    ("collinear", "[-0.25, 0.4330127018922193, 0.0]\nmass_kg = 1.58\ninertia_kgm2 = [[0.015, 0.0, 0.0], [0.0, 0.015, 0.0], [0.0, 0.0, 0.028]]\nthrust_min_n = 0.5\nthrust_max_n = 35.0\njoint_cone_deg = 55.0\nmotor_time_constant_s = 0.03\n\n[[sub_uav]]\nposition_m = [-0.25, -0.4330127018922193, 0.0]",
+     "[0.0, 0.0, 0.0]\nmass_kg = 1.58\ninertia_kgm2 = [[0.015, 0.0, 0.0], [0.0, 0.015, 0.0], [0.0, 0.0, 0.028]]\nthrust_min_n = 0.5\nthrust_max_n = 35.0\njoint_cone_deg = 55.0\nmotor_time_constant_s = 0.03\n\n[[sub_uav]]\nposition_m = [-0.5, 0.0, 0.0]",
+     r"position_m.*non-collinear"),
+    ("cone", "joint_cone_deg = 55.0                     # deg", "joint_cone_deg = 90.0 #",
+     r"sub_uav\[0\]\.joint_cone_deg.*less than 90"),
+    ("thrust range", "thrust_min_n = 0.5                        # N", "thrust_min_n = 40.0 #",
+     r"sub_uav\[0\].*thrust_min_n must not exceed thrust_max_n"),
+    ("tilt", "tilt_max_deg = 35.0", "tilt_max_deg = 20.0", r"target\.attitude_rotvec_rad tilts"),
+    ("nan", "duration_s = 25.0", "duration_s = nan", r"duration_s.*finite"),
+    ("rate", 'rate_hz = 50.0                            # Hz', "rate_hz = 300.0 # Hz",
+     r"controller\.rate_hz.*divides the physics rate"),
+]
+
+
+@pytest.mark.parametrize("label,old,new,pattern", BAD, ids=[b[0] for b in BAD])
+def test_bad_scenario_gives_one_line_and_exit_2(tmp_path, capsys, label, old, new, pattern):
+    text = builtin_text("paper-flight")
+    assert old in text, f"fixture text for {label!r} not found"
+    f = tmp_path / "bad.toml"
+    f.write_text(text.replace(old, new, 1))
+    args = ["run", str(f), "--out", str(tmp_path / "o"), "--duration", "0.1", "--no-plots"]
+    code = main(args)
+    err = capsys.readouterr().err.strip()
+    assert code == 2, err
+    assert len(err.splitlines()) == 1 and err.startswith("error: "), err
+    assert re.search(pattern, err), err
+    assert "Traceback" not in err
+
+
+def test_check_prints_derived_quantities_and_margin():
+    code, out = run_cli("check", "paper-flight", "--samples", "40")
+    assert code == 0, out
+    assert "6.24" in out and "U margin" in out
+
+
+def test_schema_and_scenarios(tmp_path):
+    code, out = run_cli("schema")
+    assert code == 0 and json.loads(out)["title"] == "Scenario"
+    code, out = run_cli("scenarios")
+    assert code == 0 and "paper-flight" in out and "paper-sim" in out
+    target = tmp_path / "pf.toml"
+    code, out = run_cli("scenarios", "--export", "paper-flight", "--to", str(target))
+    assert code == 0 and target.read_text() == builtin_text("paper-flight")
+    code, out = run_cli("check", str(target), "--samples", "20")
+    assert code == 0, out
+
+
+def test_unknown_controller_and_debug_traceback(tmp_path, capsys):
+    assert main(["run", "paper-flight", "--controller", "nope", "--out", str(tmp_path)]) == 2
+    assert "controller.kind" in capsys.readouterr().err
+    with pytest.raises(Exception, match="controller.kind"):
+        main(["--debug", "run", "paper-flight", "--controller", "nope", "--out", str(tmp_path)])
+    assert not Path(tmp_path / "summary.json").exists()
