@@ -22,8 +22,13 @@ def make_model(
     masses = masses_kg or [1.58] * len(joints_m)
     subs = [
         SubUavSpec(
-            position_m=tuple(j), mass_kg=m, inertia_kgm2=QUAD_INERTIA, thrust_min_n=thrust_min_n,
-            thrust_max_n=thrust_max_n, joint_cone_deg=55.0, motor_time_constant_s=tau_s,
+            position_m=tuple(j),
+            mass_kg=m,
+            inertia_kgm2=QUAD_INERTIA,
+            thrust_min_n=thrust_min_n,
+            thrust_max_n=thrust_max_n,
+            joint_cone_deg=55.0,
+            motor_time_constant_s=tau_s,
         )
         for j, m in zip(joints_m, masses, strict=True)
     ]

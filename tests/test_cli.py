@@ -13,10 +13,24 @@ from iap.scenario.loader import builtin_text
 from iap.sim.trajectory_log import trajectory_columns
 
 SUMMARY_KEYS = {
-    "scenario", "controller", "n_sub_uavs", "duration_s", "status", "converged",
-    "settling_time_s", "final_position_error_m", "final_attitude_error_deg", "max_speed_mps",
-    "min_obstacle_clearance_m", "max_input_violation", "max_joint_angle_deg",
-    "joint_limit_contact_s", "max_thrust_n", "min_thrust_n", "wall_time_s", "realtime_factor",
+    "scenario",
+    "controller",
+    "n_sub_uavs",
+    "duration_s",
+    "status",
+    "converged",
+    "settling_time_s",
+    "final_position_error_m",
+    "final_attitude_error_deg",
+    "max_speed_mps",
+    "min_obstacle_clearance_m",
+    "max_input_violation",
+    "max_joint_angle_deg",
+    "joint_limit_contact_s",
+    "max_thrust_n",
+    "min_thrust_n",
+    "wall_time_s",
+    "realtime_factor",
 }
 
 
@@ -42,8 +56,15 @@ def test_paper_flight_geometric_converges(tmp_path):
     assert s["min_obstacle_clearance_m"] is None
     header = (tmp_path / "trajectory.csv").read_text().splitlines()[0].split(",")
     assert header == trajectory_columns(3)
-    for f in ("report.html", "path3d.png", "position.png", "attitude.png",
-              "sub_uav1_attitude.png", "wrench.png", "joints.png"):
+    for f in (
+        "report.html",
+        "path3d.png",
+        "position.png",
+        "attitude.png",
+        "sub_uav1_attitude.png",
+        "wrench.png",
+        "joints.png",
+    ):
         assert (tmp_path / f).stat().st_size > 1000, f
     html = (tmp_path / "report.html").read_text()
     assert "converged" in html and html.count("data:image/png;base64") == 6
@@ -65,9 +86,14 @@ def test_paper_sim_geometric_runs_with_disturbances_and_obstacle(tmp_path):
 
 
 def test_diverged_run_stops_cleanly_and_keeps_its_log(tmp_path):
-    text = builtin_text("paper-flight").replace(
-        "thrust_max_n = 35.0", "thrust_max_n = 15.0"  # 45 N total < 61 N weight: falls
-    ).replace("divergence_position_error_m", "x")
+    text = (
+        builtin_text("paper-flight")
+        .replace(
+            "thrust_max_n = 35.0",
+            "thrust_max_n = 15.0",  # 45 N total < 61 N weight: falls
+        )
+        .replace("divergence_position_error_m", "x")
+    )
     f = tmp_path / "weak.toml"
     f.write_text(text + "\n")
     code, out = run_cli("run", str(f), "--out", str(tmp_path / "o"), "--no-plots")
@@ -81,26 +107,56 @@ def test_diverged_run_stops_cleanly_and_keeps_its_log(tmp_path):
 BAD = [
     ("missing", "torque_norm_max_nm = 6.0", "# removed", r"limits\.torque_norm_max_nm.*required"),
     ("unknown", "[limits]", "[limits]\ncolour = 3", r"limits\.colour.*unknown field"),
-    ("shape", "position_m = [0.5, 0.0, 0.0]", "position_m = [0.5, 0.0]", r"sub_uav\[0\]\.position_m"),
-    ("negative mass", "mass_kg = 1.58                            # kg [paper, Table 1]",
-     "mass_kg = -1.0", r"sub_uav\[0\]\.mass_kg.*greater than 0.*-1"),
-    ("inertia not SPD", "inertia_kgm2 = [[0.03, 0.0, 0.0], [0.0, 0.03, 0.0], [0.0, 0.0, 0.05]]",
-     "inertia_kgm2 = [[0.03, 0.0, 0.0], [0.0, -0.03, 0.0], [0.0, 0.0, 0.05]]",
-     r"platform\.inertia_kgm2.*positive definite"),
-    ("inertia not symmetric", "inertia_kgm2 = [[0.03, 0.0, 0.0], [0.0, 0.03, 0.0], [0.0, 0.0, 0.05]]",
-     "inertia_kgm2 = [[0.03, 0.01, 0.0], [0.0, 0.03, 0.0], [0.0, 0.0, 0.05]]",
-     r"platform\.inertia_kgm2.*symmetric"),
-    ("collinear", "[-0.25, 0.4330127018922193, 0.0]\nmass_kg = 1.58\ninertia_kgm2 = [[0.015, 0.0, 0.0], [0.0, 0.015, 0.0], [0.0, 0.0, 0.028]]\nthrust_min_n = 0.5\nthrust_max_n = 35.0\njoint_cone_deg = 55.0\nmotor_time_constant_s = 0.03\n\n[[sub_uav]]\nposition_m = [-0.25, -0.4330127018922193, 0.0]",
-     "[0.0, 0.0, 0.0]\nmass_kg = 1.58\ninertia_kgm2 = [[0.015, 0.0, 0.0], [0.0, 0.015, 0.0], [0.0, 0.0, 0.028]]\nthrust_min_n = 0.5\nthrust_max_n = 35.0\njoint_cone_deg = 55.0\nmotor_time_constant_s = 0.03\n\n[[sub_uav]]\nposition_m = [-0.5, 0.0, 0.0]",
-     r"position_m.*non-collinear"),
-    ("cone", "joint_cone_deg = 55.0                     # deg", "joint_cone_deg = 90.0 #",
-     r"sub_uav\[0\]\.joint_cone_deg.*less than 90"),
-    ("thrust range", "thrust_min_n = 0.5                        # N", "thrust_min_n = 40.0 #",
-     r"sub_uav\[0\].*thrust_min_n must not exceed thrust_max_n"),
+    (
+        "shape",
+        "position_m = [0.5, 0.0, 0.0]",
+        "position_m = [0.5, 0.0]",
+        r"sub_uav\[0\]\.position_m",
+    ),
+    (
+        "negative mass",
+        "mass_kg = 1.58                            # kg [paper, Table 1]",
+        "mass_kg = -1.0",
+        r"sub_uav\[0\]\.mass_kg.*greater than 0.*-1",
+    ),
+    (
+        "inertia not SPD",
+        "inertia_kgm2 = [[0.03, 0.0, 0.0], [0.0, 0.03, 0.0], [0.0, 0.0, 0.05]]",
+        "inertia_kgm2 = [[0.03, 0.0, 0.0], [0.0, -0.03, 0.0], [0.0, 0.0, 0.05]]",
+        r"platform\.inertia_kgm2.*positive definite",
+    ),
+    (
+        "inertia not symmetric",
+        "inertia_kgm2 = [[0.03, 0.0, 0.0], [0.0, 0.03, 0.0], [0.0, 0.0, 0.05]]",
+        "inertia_kgm2 = [[0.03, 0.01, 0.0], [0.0, 0.03, 0.0], [0.0, 0.0, 0.05]]",
+        r"platform\.inertia_kgm2.*symmetric",
+    ),
+    (
+        "collinear",
+        "[-0.25, 0.4330127018922193, 0.0]\nmass_kg = 1.58\ninertia_kgm2 = [[0.015, 0.0, 0.0], [0.0, 0.015, 0.0], [0.0, 0.0, 0.028]]\nthrust_min_n = 0.5\nthrust_max_n = 35.0\njoint_cone_deg = 55.0\nmotor_time_constant_s = 0.03\n\n[[sub_uav]]\nposition_m = [-0.25, -0.4330127018922193, 0.0]",
+        "[0.0, 0.0, 0.0]\nmass_kg = 1.58\ninertia_kgm2 = [[0.015, 0.0, 0.0], [0.0, 0.015, 0.0], [0.0, 0.0, 0.028]]\nthrust_min_n = 0.5\nthrust_max_n = 35.0\njoint_cone_deg = 55.0\nmotor_time_constant_s = 0.03\n\n[[sub_uav]]\nposition_m = [-0.5, 0.0, 0.0]",
+        r"position_m.*non-collinear",
+    ),
+    (
+        "cone",
+        "joint_cone_deg = 55.0                     # deg",
+        "joint_cone_deg = 90.0 #",
+        r"sub_uav\[0\]\.joint_cone_deg.*less than 90",
+    ),
+    (
+        "thrust range",
+        "thrust_min_n = 0.5                        # N",
+        "thrust_min_n = 40.0 #",
+        r"sub_uav\[0\].*thrust_min_n must not exceed thrust_max_n",
+    ),
     ("tilt", "tilt_max_deg = 35.0", "tilt_max_deg = 20.0", r"target\.attitude_rotvec_rad tilts"),
     ("nan", "duration_s = 25.0", "duration_s = nan", r"duration_s.*finite"),
-    ("rate", 'rate_hz = 50.0                            # Hz', "rate_hz = 300.0 # Hz",
-     r"controller\.rate_hz.*divides the physics rate"),
+    (
+        "rate",
+        "rate_hz = 50.0                            # Hz",
+        "rate_hz = 300.0 # Hz",
+        r"controller\.rate_hz.*divides the physics rate",
+    ),
 ]
 
 

@@ -19,7 +19,10 @@ def free_tumbling(relative_rate_radps=0.02, gravity=0.0):
     model = make_model(ASYM, [1.58, 1.2, 2.0, 0.9], gravity_mps2=gravity, thrust_min_n=0.0)
     plant = FullPlant(model)
     s = plant.initial_state(
-        (1.0, 2.0, 3.0), exp_so3([0.3, 0.2, 0.1]), (0.2, -0.1, 0.3), (0.3, -0.5, 0.8),
+        (1.0, 2.0, 3.0),
+        exp_so3([0.3, 0.2, 0.1]),
+        (0.2, -0.1, 0.3),
+        (0.3, -0.5, 0.8),
         thrust_n=np.zeros(model.n),
     )
     rel = relative_rate_radps * np.random.default_rng(0).normal(size=(model.n, 3))
@@ -98,11 +101,15 @@ def test_sub_uav_attitude_loop_converges_exponentially():
     plant = FullPlant(model)
     ctl = SubUavAttitudeController(model.sub_inertia_kgm2, model.sub_torque_max_nm, 25.0, 0.9)
     s = plant.initial_state((0, 0, 0), np.eye(3), thrust_n=np.zeros(3))
-    R_d = np.array([exp_so3([0.3, -0.2, 0.4]), exp_so3([-0.4, 0.1, -1.0]), exp_so3([0.0, 0.5, 2.0])])
+    R_d = np.array(
+        [exp_so3([0.3, -0.2, 0.4]), exp_so3([-0.4, 0.1, -1.0]), exp_so3([0.0, 0.5, 2.0])]
+    )
     errs = []
     for k in range(400):  # 250 Hz for 1.6 s
         if k % 50 == 0:
-            errs.append(max(attitude_error_angle_rad(a, b) for a, b in zip(s.R[1:], R_d, strict=True)))
+            errs.append(
+                max(attitude_error_angle_rad(a, b) for a, b in zip(s.R[1:], R_d, strict=True))
+            )
         tau = ctl.torque(s.R[1:], plant.unpack(s.x)[3], R_d)
         s = plant.advance(s, PlantInputs(np.zeros(3), tau), 1e-3, 4)
     assert errs[-1] < 1e-4 * errs[0]
@@ -112,8 +119,11 @@ def test_sub_uav_attitude_loop_converges_exponentially():
 
 def test_disturbance_is_seeded_and_bounded_by_its_parts():
     cfg = Disturbance(
-        force_constant_n=(1.0, 0.0, 0.0), force_random_walk_n_per_sqrt_s=0.5,
-        gust_rate_per_s=0.5, gust_force_peak_n=3.0, gust_duration_s=1.0,
+        force_constant_n=(1.0, 0.0, 0.0),
+        force_random_walk_n_per_sqrt_s=0.5,
+        gust_rate_per_s=0.5,
+        gust_force_peak_n=3.0,
+        gust_duration_s=1.0,
     )
 
     def series(seed):

@@ -38,7 +38,8 @@ def test_inertia_matches_point_masses(js, data):
         model.inertia_total_kgm2, point_mass_inertia_about_com(model), atol=1e-12
     )
     np.testing.assert_allclose(
-        model.com_in_mp_m * model.mass_total_kg, (model.sub_mass_kg[:, None] * model.joint_in_mp_m).sum(0)
+        model.com_in_mp_m * model.mass_total_kg,
+        (model.sub_mass_kg[:, None] * model.joint_in_mp_m).sum(0),
     )
 
 

@@ -72,9 +72,7 @@ def test_quaternion_round_trip_scalar_first(v, angle):
     assert q[0] >= 0 and abs(np.linalg.norm(q) - 1) < 1e-12
     assert abs(q[0] - np.cos(angle / 2)) < 1e-9  # scalar first
     np.testing.assert_allclose(so3.matrix_from_quat_wxyz(q), R, atol=1e-12)
-    np.testing.assert_allclose(
-        so3.quat_wxyz_from_xyzw(so3.quat_xyzw_from_wxyz(q)), q
-    )
+    np.testing.assert_allclose(so3.quat_wxyz_from_xyzw(so3.quat_xyzw_from_wxyz(q)), q)
 
 
 @given(unit)

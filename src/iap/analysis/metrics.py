@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from iap.analysis.attitude import attitude_error_deg
 from iap.model.wrench_set import WrenchBounds
 from iap.so3 import matrix_from_quat_wxyz
 
@@ -13,12 +14,11 @@ SETTLE_POSITION_M = 0.1  # settling band on position error
 SETTLE_ATTITUDE_DEG = 2.0  # settling band on attitude error
 
 
-def attitude_error_deg(traj: dict[str, np.ndarray]) -> np.ndarray:
+def trajectory_attitude_error_deg(traj: dict[str, np.ndarray]) -> np.ndarray:
     """Geodesic angle between q and qd for every row (deg)."""
     q = np.stack([traj[c] for c in ("q_w", "q_x", "q_y", "q_z")], axis=1)
     qd = np.stack([traj[c] for c in ("qd_w", "qd_x", "qd_y", "qd_z")], axis=1)
-    dot = np.abs(np.einsum("ij,ij->i", q, qd))
-    return np.degrees(2.0 * np.arccos(np.clip(dot, -1.0, 1.0)))
+    return attitude_error_deg(q, qd)
 
 
 def position_error_m(traj: dict[str, np.ndarray]) -> np.ndarray:
@@ -47,7 +47,7 @@ def summarize(result, model, bounds: WrenchBounds) -> dict:
     t = tr["t_s"]
     empty = len(t) == 0
     pos_err = position_error_m(tr)
-    att_err = attitude_error_deg(tr)
+    att_err = trajectory_attitude_error_deg(tr)
     settle = None if empty else settling_time_s(t, pos_err, att_err)
     speed = np.linalg.norm(np.stack([tr[f"v_{a}_mps"] for a in "xyz"], axis=1), axis=1)
     clearance = None
@@ -60,7 +60,9 @@ def summarize(result, model, bounds: WrenchBounds) -> dict:
     violation = 0.0
     for j in range(len(t)):
         q = [tr["q_w"][j], tr["q_x"][j], tr["q_y"][j], tr["q_z"][j]]
-        u_app = np.array([tr[f"u_app_{s}"][j] for s in ("fx_n", "fy_n", "fz_n", "tx_nm", "ty_nm", "tz_nm")])
+        u_app = np.array(
+            [tr[f"u_app_{s}"][j] for s in ("fx_n", "fy_n", "fz_n", "tx_nm", "ty_nm", "tz_nm")]
+        )
         violation = max(violation, bounds.violation(u_app, matrix_from_quat_wxyz(q)))
     joints = np.stack([tr[f"joint{i}_deg"] for i in range(1, n + 1)], axis=1)
     thrusts = np.stack([tr[f"thrust{i}_n"] for i in range(1, n + 1)], axis=1)

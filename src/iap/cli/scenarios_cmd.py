@@ -26,5 +26,7 @@ def scenarios(
     table = Table("name", "sub-UAVs", "duration (s)", "controller", "description")
     for name in builtin_names():
         sc = load_scenario(name)
-        table.add_row(name, str(len(sc.sub_uav)), f"{sc.duration_s:g}", sc.controller.kind, sc.description)
+        table.add_row(
+            name, str(len(sc.sub_uav)), f"{sc.duration_s:g}", sc.controller.kind, sc.description
+        )
     console.print(table)

@@ -13,7 +13,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from iap.errors import IapError, ScenarioError
+from iap.errors import ScenarioError
 from iap.model.platform import PlatformModel
 from iap.scenario.schema import Scenario
 
@@ -45,12 +45,11 @@ def _first_error(err: ValidationError, source: str) -> ScenarioError:
     if e["type"] == "missing":
         return ScenarioError(loc, "a value (the field is required)", "nothing", source)
     if e["type"] == "extra_forbidden":
-        return ScenarioError(loc, "no such field (unknown field; see `iap schema`)", e["input"], source)
+        return ScenarioError(
+            loc, "no such field (unknown field; see `iap schema`)", e["input"], source
+        )
     expected = msg.removeprefix("Value error, ").removeprefix("Input should be ")
-    got = e.get("input")
-    if "got" in expected:  # our validators already say what came
-        return ScenarioError(loc, expected, got, source)
-    return ScenarioError(loc, expected, got, source)
+    return ScenarioError(loc, expected, e.get("input"), source)
 
 
 def validate_scenario(data: dict[str, Any], source: str = "scenario") -> Scenario:
@@ -62,7 +61,6 @@ def validate_scenario(data: dict[str, Any], source: str = "scenario") -> Scenari
     try:
         PlatformModel.from_scenario(scenario)
     except ScenarioError as err:
-        err.source = source
         raise ScenarioError(err.field, err.expected, err.got, source) from err
     return scenario
 
@@ -92,7 +90,4 @@ def with_overrides(scenario: Scenario, **changes: Any) -> Scenario:
         for key in parents:
             node = node[key]
         node[leaf] = value
-    try:
-        return validate_scenario(data, f"{scenario.name} (overridden)")
-    except IapError:
-        raise
+    return validate_scenario(data, f"{scenario.name} (overridden)")

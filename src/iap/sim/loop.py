@@ -156,14 +156,20 @@ class Simulation:
                         break
                     pos_err = float(np.linalg.norm(p_mp - self.p_target_mp))
                     speed = float(np.linalg.norm(v_mp))
-                    if pos_err > lim.divergence_position_error_m or speed > lim.divergence_speed_mps:
+                    if (
+                        pos_err > lim.divergence_position_error_m
+                        or speed > lim.divergence_speed_mps
+                    ):
                         counters.diverged_reason = (
                             f"position error {pos_err:.1f} m or speed {speed:.1f} m/s beyond "
                             f"the divergence limits at t = {t:.3f} s"
                         )
                         break
                     ps = PlatformState(
-                        t, state.x[0:3].copy(), state.x[3:6].copy(), state.R[0].copy(),
+                        t,
+                        state.x[0:3].copy(),
+                        state.x[3:6].copy(),
+                        state.R[0].copy(),
                         state.x[6:9].copy(),
                     )
                     out = self.controller.compute(ps, self.reference(t))
@@ -172,9 +178,7 @@ class Simulation:
                     counters.outer_steps += 1
                     counters.alloc_outside_cone_steps += int(alloc.outside_cone.any())
                     counters.alloc_outside_thrust_steps += int(alloc.outside_thrust_range.any())
-                    log.append(
-                        self._row(t, state, p_mp, v_mp, out, R_cmd, disturbance, q_target)
-                    )
+                    log.append(self._row(t, state, p_mp, v_mp, out, R_cmd, disturbance, q_target))
                     if progress:
                         progress(t)
                 if k == n_steps:
@@ -206,17 +210,26 @@ class Simulation:
         R0 = state.R[0]
         T = self.plant.unpack(state.x)[4]
         parts = [
-            [t], p_mp, quat_wxyz_from_matrix(R0), v_mp, state.x[6:9], out.u0_body,
+            [t],
+            p_mp,
+            quat_wxyz_from_matrix(R0),
+            v_mp,
+            state.x[6:9],
+            out.u0_body,
             o.wrench_applied_body,
         ]
         for i in range(self.model.n):
             parts += [
-                o.thrust_force_world_n[i], [T[i], np.degrees(o.joint_angle_rad[i])],
+                o.thrust_force_world_n[i],
+                [T[i], np.degrees(o.joint_angle_rad[i])],
                 quat_wxyz_from_matrix(R_cmd[i]),
             ]
         excess_unclipped = self.bounds.excess(out.u0_unclipped_body, R0).max()
         parts += [
-            disturbance, self.p_target_mp, q_target, self.bounds.excess(out.u0_body, R0),
+            disturbance,
+            self.p_target_mp,
+            q_target,
+            self.bounds.excess(out.u0_body, R0),
             [excess_unclipped, np.linalg.norm(o.contact_torque_mp_nm, axis=1).sum()],
         ]
         return np.concatenate([np.ravel(np.asarray(p, dtype=float)) for p in parts])

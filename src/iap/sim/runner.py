@@ -53,6 +53,4 @@ def write_figures_and_report(scenario: Scenario, trajectory, summary: dict, out_
         n_sub_uavs=len(scenario.sub_uav),
         joint_cone_deg=[s.joint_cone_deg for s in scenario.sub_uav],
     )
-    return write_report(
-        out_dir, summary, pngs, title=f"{scenario.name} - {summary['controller']}"
-    )
+    return write_report(out_dir, summary, pngs, title=f"{scenario.name} - {summary['controller']}")

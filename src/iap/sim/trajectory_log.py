@@ -12,18 +12,18 @@ from pathlib import Path
 
 import numpy as np
 
-_WRENCH = ("fx_n", "fy_n", "fz_n", "tx_nm", "ty_nm", "tz_nm")
+WRENCH_SUFFIXES = ("fx_n", "fy_n", "fz_n", "tx_nm", "ty_nm", "tz_nm")
 _QUAT = ("w", "x", "y", "z")
 
 
 def trajectory_columns(n_sub_uavs: int) -> list[str]:
     cols = ["t_s", "p_x_m", "p_y_m", "p_z_m", "q_w", "q_x", "q_y", "q_z"]
     cols += ["v_x_mps", "v_y_mps", "v_z_mps", "w_x_radps", "w_y_radps", "w_z_radps"]
-    cols += [f"u_cmd_{s}" for s in _WRENCH] + [f"u_app_{s}" for s in _WRENCH]
+    cols += [f"u_cmd_{s}" for s in WRENCH_SUFFIXES] + [f"u_app_{s}" for s in WRENCH_SUFFIXES]
     for i in range(1, n_sub_uavs + 1):
         cols += [f"f{i}_x_n", f"f{i}_y_n", f"f{i}_z_n", f"thrust{i}_n", f"joint{i}_deg"]
         cols += [f"cmd{i}_q_{c}" for c in _QUAT]
-    cols += [f"d_{s}" for s in _WRENCH]
+    cols += [f"d_{s}" for s in WRENCH_SUFFIXES]
     cols += ["pd_x_m", "pd_y_m", "pd_z_m"] + [f"qd_{c}" for c in _QUAT]
     cols += ["u_excess_torque_nm", "u_excess_fh_n", "u_excess_fz_n"]
     cols += ["u_unclipped_excess_max", "contact_torque_norm_nm"]
@@ -44,7 +44,7 @@ COLUMN_DOCS = {
     "cmd{i}_q_*": "attitude commanded to sub-UAV i, world from body, scalar first",
     "d_*": "external disturbance applied, MP body (N, N m)",
     "pd_*_m, qd_*": "target position (MP centre) and attitude",
-    "u_excess_*": "excess of u_cmd over the torque / horizontal / vertical bound of U (<= 0 inside)",
+    "u_excess_*": "excess of u_cmd over the torque / horizontal / vertical bound of U (<= 0 in)",
     "u_unclipped_excess_max": "largest excess of the controller's wrench before projection into U",
     "contact_torque_norm_nm": "sum of the joint-limit torque norms on the MP (N m)",
 }
