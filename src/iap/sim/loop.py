@@ -4,13 +4,16 @@ Multi-rate, all on one fixed physics step dt (default 1 ms):
 - every outer period (``controller.rate_hz``): read the state, compute u0, allocate it
   to (R_i, T_i) and log one row;
 - every inner period (``sub_uav_control.rate_hz``): each sub-UAV's attitude torque;
-- every physics step: the disturbance and one RKMK4 step of the full plant.
+- every physics step: one RKMK4 step of the full plant. Steps between loop instants
+  run in one compiled call; the disturbance is sampled at each loop instant (the
+  inner period, 4 ms by default) and held in between.
 The run ends at ``duration_s``, or early when the state diverges (status "diverged")
 or something raises (status "error"); the log is flushed either way.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -96,6 +99,9 @@ class Simulation:
         self.inner_every = steps_per_period(
             sc.sub_uav_control.rate_hz, self.dt, "sub_uav_control.rate_hz"
         )
+        # Inputs change only at loop boundaries: advance the compiled plant a chunk at a
+        # time (the disturbance is held over a chunk, the inner period by default).
+        self.chunk = math.gcd(self.outer_every, self.inner_every)
         self.disturbance = DisturbanceModel(sc.disturbance, sc.duration_s, sc.simulation.seed)
         self.R_target = matrix_from_rotvec(sc.target.attitude_rotvec_rad)
         self.p_target_mp = np.array(sc.target.position_m, dtype=float)
@@ -143,11 +149,11 @@ class Simulation:
         wall0 = time.perf_counter()
         k = 0
         try:
-            for k in range(n_steps + 1):
+            for k in range(0, n_steps + 1, self.chunk):
                 t = k * self.dt
-                if k % self.inner_every == 0:
-                    if np.any(plant.contact_torque_on_sub_mp_frame(state)):
-                        counters.joint_limit_contact_s += self.inner_every * self.dt
+                steps = min(self.chunk, n_steps - k)
+                if np.any(plant.contact_torque_on_sub_mp_frame(state)):
+                    counters.joint_limit_contact_s += steps * self.dt
                 if k % self.outer_every == 0:
                     p_mp = plant.mp_position_m(state)
                     v_mp = plant.mp_velocity_mps(state)
@@ -181,13 +187,14 @@ class Simulation:
                     log.append(self._row(t, state, p_mp, v_mp, out, R_cmd, disturbance, q_target))
                     if progress:
                         progress(t)
-                if k == n_steps:
+                if steps == 0:
                     break
                 if k % self.inner_every == 0:
                     _, _, _, w_sub, _ = plant.unpack(state.x)
                     sub_torque = self.attitude.torque(state.R[1:], w_sub, R_cmd)
-                disturbance = self.disturbance.step(t, self.dt)
-                state = plant.step(state, PlantInputs(thrust_cmd, sub_torque, disturbance), self.dt)
+                disturbance = self.disturbance.step(t, steps * self.dt)
+                inputs = PlantInputs(thrust_cmd, sub_torque, disturbance)
+                state = plant.advance(state, inputs, self.dt, steps)
         except Exception as exc:  # a run that raises still keeps its log
             counters.error = f"{type(exc).__name__}: {exc}"
         finally:
