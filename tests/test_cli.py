@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from iap.analysis.plots import PAPER_FIGURES
 from iap.cli.app import main
 from iap.scenario.loader import builtin_text
 from iap.sim.trajectory_log import trajectory_columns
@@ -56,15 +57,7 @@ def test_paper_flight_geometric_converges(tmp_path):
     assert s["min_obstacle_clearance_m"] is None
     header = (tmp_path / "trajectory.csv").read_text().splitlines()[0].split(",")
     assert header == trajectory_columns(3)
-    for f in (
-        "report.html",
-        "path3d.png",
-        "position.png",
-        "attitude.png",
-        "sub_uav1_attitude.png",
-        "wrench.png",
-        "joints.png",
-    ):
+    for f in ("report.html", *PAPER_FIGURES):
         assert (tmp_path / f).stat().st_size > 1000, f
     html = (tmp_path / "report.html").read_text()
     assert "converged" in html and html.count("data:image/png;base64") == 6
