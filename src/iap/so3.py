@@ -96,13 +96,6 @@ def tilt_rad(R_world_body: np.ndarray) -> float:
     return float(np.arccos(np.clip(R_world_body[2, 2], -1.0, 1.0)))
 
 
-def project_to_so3(R: np.ndarray) -> np.ndarray:
-    """Nearest rotation matrix (Frobenius norm) to R, by SVD."""
-    U, _, Vt = np.linalg.svd(R)
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
-    return U @ D @ Vt
-
-
 def orthonormality_error(R: np.ndarray) -> float:
     """max |R^T R - I|: how far R has drifted off SO(3)."""
     return float(np.max(np.abs(R.T @ R - np.eye(3))))
@@ -150,9 +143,3 @@ def quat_xyzw_from_wxyz(q_wxyz) -> np.ndarray:
 def quat_wxyz_from_xyzw(q_xyzw) -> np.ndarray:
     x, y, z, w = q_xyzw
     return np.array([w, x, y, z])
-
-
-def euler_rpy_deg_from_matrix(R: np.ndarray) -> np.ndarray:
-    """Roll, pitch, yaw (deg; intrinsic z-y-x, aerospace) for display only."""
-    yaw, pitch, roll = Rotation.from_matrix(R).as_euler("ZYX", degrees=True)
-    return np.array([roll, pitch, yaw])

@@ -115,12 +115,6 @@ class PlatformModel:
     def from_scenario(cls, scenario) -> PlatformModel:
         return cls.from_specs(scenario.platform, scenario.sub_uav, scenario.simulation.gravity_mps2)
 
-    def with_overrides(self, **changes) -> PlatformModel:
-        """A copy with some fields replaced (model mismatch studies)."""
-        from dataclasses import replace
-
-        return replace(self, **changes)
-
 
 def _check_joints_not_collinear(joints_m: np.ndarray, tol_m: float = 1e-6) -> None:
     """B has rank 6 iff at least three joints are not collinear (PAPER-NOTES)."""

@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -57,7 +57,6 @@ class SimResult:
     wall_time_s: float
     simulated_s: float
     controller_stats: dict | None = None
-    extra: dict = field(default_factory=dict)
 
 
 def steps_per_period(rate_hz: float, dt_s: float, field_name: str) -> int:
