@@ -140,9 +140,14 @@ BAD = [
         "thrust range",
         "thrust_min_n = 0.5                        # N",
         "thrust_min_n = 40.0 #",
-        r"sub_uav\[0\].*thrust_min_n must not exceed thrust_max_n",
+        r"sub_uav\[0\]\.thrust_min_n': expected at most thrust_max_n = 35.0, got 40.0$",
     ),
-    ("tilt", "tilt_max_deg = 35.0", "tilt_max_deg = 20.0", r"target\.attitude_rotvec_rad tilts"),
+    (
+        "tilt",
+        "tilt_max_deg = 35.0",
+        "tilt_max_deg = 20.0",
+        r"field 'target\.attitude_rotvec_rad': expected an attitude .*tilt_max_deg = 20.0, got .*tilt 28.65 deg",
+    ),
     ("nan", "duration_s = 25.0", "duration_s = nan", r"duration_s.*finite"),
     (
         "rate",

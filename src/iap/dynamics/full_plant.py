@@ -27,8 +27,6 @@ import numpy as np
 from iap.dynamics import kernel
 from iap.model.platform import PlatformModel
 
-E3 = np.array([0.0, 0.0, 1.0])
-
 
 @dataclass
 class PlantState:

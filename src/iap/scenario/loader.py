@@ -42,6 +42,10 @@ def _first_error(err: ValidationError, source: str) -> ScenarioError:
     e = err.errors(include_url=False)[0]
     loc = _loc(e["loc"])
     msg = e["msg"]
+    if e["type"] == "cross_field":  # a model-level check names its own field and value
+        ctx = e["ctx"]
+        field = ctx["field"] if loc == "(top level)" else f"{loc}.{ctx['field']}"
+        return ScenarioError(field, ctx["expected"], ctx["got"], source)
     if e["type"] == "missing":
         return ScenarioError(loc, "a value (the field is required)", "nothing", source)
     if e["type"] == "extra_forbidden":

@@ -13,6 +13,7 @@ from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
+from pydantic_core import PydanticCustomError
 
 Vec3 = tuple[float, float, float]
 Mat3 = tuple[Vec3, Vec3, Vec3]
@@ -26,15 +27,20 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
 
 
+def cross_field_error(field: str, expected: str, got: object) -> PydanticCustomError:
+    """A check across fields: names its own field and value (the loader reports them)."""
+    return PydanticCustomError(
+        "cross_field", "{expected}", {"field": field, "expected": expected, "got": got}
+    )
+
+
 def _check_inertia(value: Mat3) -> Mat3:
     J = np.array(value, dtype=float)
     if not np.allclose(J, J.T, rtol=0.0, atol=1e-12 * max(1.0, float(np.abs(J).max()))):
-        raise ValueError(f"expected a symmetric 3x3 matrix, got {J.tolist()}")
+        raise ValueError("a symmetric 3x3 matrix")
     eig = np.linalg.eigvalsh(J)
     if eig.min() <= 0.0:
-        raise ValueError(
-            f"expected a positive definite matrix, got eigenvalues {np.round(eig, 6).tolist()}"
-        )
+        raise ValueError(f"a positive definite matrix (eigenvalues {np.round(eig, 6).tolist()})")
     return value
 
 
@@ -63,9 +69,10 @@ class SubUavSpec(_Strict):
     @model_validator(mode="after")
     def _thrust_range(self) -> SubUavSpec:
         if self.thrust_min_n > self.thrust_max_n:
-            raise ValueError(
-                f"thrust_min_n must not exceed thrust_max_n, got {self.thrust_min_n} > "
-                f"{self.thrust_max_n}"
+            raise cross_field_error(
+                "thrust_min_n",
+                f"at most thrust_max_n = {self.thrust_max_n}",
+                self.thrust_min_n,
             )
         return self
 
@@ -171,11 +178,13 @@ class Scenario(_Strict):
     def _target_within_tilt(self) -> Scenario:
         from iap.so3 import matrix_from_rotvec, tilt_rad
 
-        for where, rv in (("target", self.target.attitude_rotvec_rad),):
-            tilt_deg = math.degrees(tilt_rad(matrix_from_rotvec(rv)))
-            if tilt_deg > self.limits.tilt_max_deg:
-                raise ValueError(
-                    f"{where}.attitude_rotvec_rad tilts the MP by {tilt_deg:.2f} deg, beyond "
-                    f"limits.tilt_max_deg = {self.limits.tilt_max_deg}"
-                )
+        rv = self.target.attitude_rotvec_rad
+        tilt_deg = math.degrees(tilt_rad(matrix_from_rotvec(rv)))
+        if tilt_deg > self.limits.tilt_max_deg:
+            raise cross_field_error(
+                "target.attitude_rotvec_rad",
+                f"an attitude that tilts the MP by at most limits.tilt_max_deg = "
+                f"{self.limits.tilt_max_deg}",
+                f"{list(rv)} (tilt {tilt_deg:.2f} deg)",
+            )
         return self
