@@ -1,0 +1,112 @@
+"""The `pid` outer controller: the cascaded PID a practitioner would build (baseline).
+
+It sees only the state and the reference; it knows nothing of the MPC, the speed bound
+or the obstacles. Two decoupled loops, both PID on an acceleration, scaled by the
+nominal model (m_t, M_t) so the gains read as closed-loop coefficients:
+
+Position (world NED, p_e = p0 - p_d, v_e = v0 - v_ref):
+    a = a_ref - kp p_e - kd v_e - I_p,        dI_p/dt = ki p_e + aw_p
+    F0 = R0^T m_t (a - g e3)                  (gravity feed-forward: hover is -m_t g e3)
+Attitude (body, e_R = 1/2 (R_d^T R0 - R0^T R_d)^vee as in section 3.2.1):
+    alpha = -kp e_R - kd w0 - I_R,            dI_R/dt = ki e_R + aw_R
+    tau0 = M_t alpha
+The wrench u = (F0, tau0) is clipped to U (Euclidean projection, eq. 6). Anti-windup
+``aw`` against that clip (``[controller.pid] anti_windup``):
+- ``back_calculation``: aw = -(a_clipped - a) / T_t (likewise for alpha; T_t per loop),
+  which pulls each integral back until the unclipped command meets the clipped one;
+- ``clamping``: aw = -ki e while that loop's output is clipped (the integral holds);
+- ``none``: aw = 0 (the integrals wind up; kept to show what windup does).
+The integrals advance by forward Euler over the time between two calls.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from iap.control.base import ControlOutput, OuterController, PlatformState, Reference
+from iap.model.platform import PlatformModel
+from iap.model.wrench_set import WrenchBounds
+from iap.so3 import E3, vee
+
+# Relative change below which the clip to U counts as "not clipped" (round-off of the
+# projection's frame changes).
+_CLIP_TOL = 1e-9
+
+
+class PidController(OuterController):
+    kind = "pid"
+
+    def __init__(self, model: PlatformModel, bounds: WrenchBounds, gains):
+        self.model, self.bounds, self.gains = model, bounds, gains
+        self._m_t = model.mass_total_kg
+        self._g = model.gravity_mps2
+        self._M_t = model.inertia_total_kgm2
+        self._M_t_inv = np.linalg.inv(self._M_t)
+        self.reset()
+
+    def reset(self) -> None:
+        self.integral_position_mps2 = np.zeros(3)  # I_p, world
+        self.integral_attitude_radps2 = np.zeros(3)  # I_R, body
+        self._t_prev_s: float | None = None
+
+    def compute(self, state: PlatformState, ref: Reference) -> ControlOutput:
+        g = self.gains
+        dt = 0.0 if self._t_prev_s is None else max(0.0, state.t_s - self._t_prev_s)
+        self._t_prev_s = state.t_s
+
+        p_e = state.p_m - ref.p_m
+        v_e = state.v_mps - ref.v_mps
+        a_cmd = (
+            ref.a_mps2
+            - g.position_kp_per_s2 * p_e
+            - g.position_kd_per_s * v_e
+            - self.integral_position_mps2
+        )
+        e_R = vee(ref.R.T @ state.R)
+        alpha_cmd = (
+            -g.attitude_kp_per_s2 * e_R
+            - g.attitude_kd_per_s * state.w_radps
+            - self.integral_attitude_radps2
+        )
+        F_world = self._m_t * (a_cmd - self._g * E3)
+        u = np.concatenate([state.R.T @ F_world, self._M_t @ alpha_cmd])
+        u_clipped = self.bounds.project(u, state.R)
+
+        # What the clipped wrench means as accelerations, to compare with the commands.
+        a_clipped = state.R @ u_clipped[:3] / self._m_t + self._g * E3
+        alpha_clipped = self._M_t_inv @ u_clipped[3:]
+        di_p = g.position_ki_per_s3 * p_e
+        di_R = g.attitude_ki_per_s3 * e_R
+        self.integral_position_mps2 += dt * (
+            di_p + self._antiwindup(a_clipped, a_cmd, di_p, g.position_antiwindup_time_constant_s)
+        )
+        self.integral_attitude_radps2 += dt * (
+            di_R
+            + self._antiwindup(
+                alpha_clipped, alpha_cmd, di_R, g.attitude_antiwindup_time_constant_s
+            )
+        )
+        info = {
+            "integral_position_mps2": self.integral_position_mps2.copy(),
+            "integral_attitude_radps2": self.integral_attitude_radps2.copy(),
+        }
+        return ControlOutput(u_clipped, u, info)
+
+    def _antiwindup(
+        self,
+        clipped: np.ndarray,
+        commanded: np.ndarray,
+        integrand: np.ndarray,
+        tracking_time_s: float,
+    ) -> np.ndarray:
+        """Correction added to one loop's integrand (accelerations, per s)."""
+        mode = self.gains.anti_windup
+        gap = clipped - commanded
+        if mode == "back_calculation":
+            # I enters the command with a minus sign: dI = -gap / T_t moves the command
+            # towards the clipped value.
+            return -gap / tracking_time_s
+        if mode == "clamping":
+            is_clipped = np.linalg.norm(gap) > _CLIP_TOL * (1.0 + np.linalg.norm(commanded))
+            return -integrand if is_clipped else np.zeros(3)
+        return np.zeros(3)
