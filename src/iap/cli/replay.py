@@ -1,0 +1,46 @@
+"""`iap run --from-campaign DIR --index K`: replay one campaign run and check its summary."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+from rich.console import Console
+
+from iap.errors import ScenarioError
+
+
+def replay(
+    scenario: str | None,
+    campaign_dir: Path | None,
+    index: int | None,
+    out: Path | None,
+    no_plots: bool,
+) -> None:
+    from iap.campaign.replay import replay_run
+
+    if campaign_dir is None or index is None:
+        raise ScenarioError("--from-campaign/--index", "both options together", "only one")
+    if scenario is not None:
+        raise ScenarioError(
+            "SCENARIO", "no scenario with --from-campaign (it is stored there)", scenario
+        )
+    out_dir = out or Path(campaign_dir) / "replay" / f"run-{index}"
+    console = Console(stderr=True)
+    console.print(f"replaying run {index} of {campaign_dir} ...")
+    r = replay_run(Path(campaign_dir), index, out_dir, plots=not no_plots)
+    s = r.summary
+    console.print(
+        f"{s['status']}: final error {s['final_position_error_m']:.3g} m / "
+        f"{s['final_attitude_error_deg']:.3g} deg, max speed {s['max_speed_mps']:.3g} m/s"
+    )
+    console.print(f"wrote {out_dir}/summary.json, trajectory.csv, report.html")
+    if r.recorded is None:
+        console.print(f"run {index} is not recorded in the campaign yet: nothing to compare")
+        return
+    if r.mismatches:
+        for key, (old, new) in r.mismatches.items():
+            console.print(f"  {key}: recorded {old!r}, replayed {new!r}")
+        console.print(f"replay differs from the recorded summary in {len(r.mismatches)} fields")
+        raise typer.Exit(1)
+    console.print(f"replay matches the recorded summary exactly ({len(r.compared)} fields)")
