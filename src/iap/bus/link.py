@@ -1,0 +1,259 @@
+"""The Swarmlink bus inside the simulation loop.
+
+With a ``[bus]`` table, what the allocation commands no longer reaches the sub-UAVs
+directly: at every loop instant (the inner period, 4 ms by default)
+
+1. the bus model (:class:`~iap.bus.medium.SimMedium`) runs up to now;
+2. each sub-UAV's slave node takes the frames delivered so far, applies the setpoint
+   group whose COMMIT arrived, and sends its telemetry (attitude, rates, thrust, joint
+   angle, health, computed from the plant state) when due;
+3. the master node takes the telemetry, checks timeouts, and -- when a setpoint group
+   is due -- sends the latest allocation: one SETPOINT per sub-UAV and a COMMIT;
+4. each sub-UAV's attitude loop and thrust track what its slave applied: the group
+   committed last before this instant, quantised exactly as the DBC scales it.
+
+The frames sent at an instant are delivered a fraction of a millisecond later, so the
+sub-UAVs apply a group at the next loop instant (one inner period after the ideal
+link). A sub-UAV the master marks failed is excluded from the allocation when the
+remaining joints keep rank(B) = 6 (:mod:`iap.bus.exclusion`); otherwise every
+sub-UAV is told to LAND (failsafe descent).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import asdict
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from iap.bus.codec import SwarmlinkCodec
+from iap.bus.exclusion import ExcludingAllocator
+from iap.bus.faults import FaultSpec, FaultyBus
+from iap.bus.medium import SimBus, SimMedium
+from iap.bus.nodes import MasterNode, Measurement, NodeConfig, SlaveNode
+from iap.bus.secoc import BROADCAST_KEY, SecOC
+from iap.bus.timing import BusTiming
+from iap.errors import ScenarioError
+
+LOG = logging.getLogger("iap.bus")
+MAX_EVENTS_IN_SUMMARY = 200
+
+
+def percentiles(x) -> dict:
+    """p50 / p99 / max / mean / count of a sample (None when empty)."""
+    a = np.asarray(x, dtype=float)
+    if a.size == 0:
+        return {"p50": None, "p99": None, "max": None, "mean": None, "n": 0}
+    return {
+        "p50": float(np.percentile(a, 50)),
+        "p99": float(np.percentile(a, 99)),
+        "max": float(a.max()),
+        "mean": float(a.mean()),
+        "n": int(a.size),
+    }
+
+
+def node_config(cfg) -> NodeConfig:
+    return NodeConfig(
+        telemetry_rate_hz=cfg.telemetry_rate_hz,
+        heartbeat_rate_hz=cfg.heartbeat_rate_hz,
+        node_timeout_s=cfg.node_timeout_s,
+        master_timeout_s=cfg.master_timeout_s,
+        resend_margin_s=cfg.resend_margin_s,
+    )
+
+
+def bus_timing(cfg) -> BusTiming:
+    return BusTiming(cfg.kind == "fd", float(cfg.nominal_bitrate_bps), float(cfg.data_bitrate_bps))
+
+
+class BusLink:
+    """Master and n slaves on one simulated bus, stepped by the simulation loop."""
+
+    def __init__(self, cfg, model, step_s: float, seed: int = 0):
+        if 1.0 / cfg.setpoint_rate_hz < step_s - 1e-12:
+            raise ScenarioError(
+                "bus.setpoint_rate_hz",
+                f"at most the loop's instant rate {1.0 / step_s:g} Hz",
+                cfg.setpoint_rate_hz,
+            )
+        self.cfg, self.model, self.n = cfg, model, model.n
+        self.step_s = step_s
+        self.timing = bus_timing(cfg)
+        f = cfg.faults
+        self.medium = SimMedium(self.timing, f.bit_error_rate, seed, f.bus_off_restart_s)
+        self.codec = SwarmlinkCodec(cfg.kind == "fd")
+        self.node_config = node_config(cfg)
+        self.allocator = ExcludingAllocator(model)
+        self.events: list = []
+        self._seed = seed
+        self.master: MasterNode | None = None
+        self.slaves: list[SlaveNode] = []
+        self._next_group_s = 0.0
+        self._release_s: dict[int, float] = {}
+        self._applied_latency_s: list[float] = []
+        self._last_applied = np.zeros(self.n, dtype=int)
+        self._handled_failed: set[int] = set()
+        self.excluded_sub_uavs: list[int] = []
+        self.exclusion_impossible = False
+        self.t_s = 0.0
+
+    # ---- construction on the first step (slaves start at the trim setpoints) -------------
+    def _faulty(self, name: str, spec: FaultSpec, k: int) -> FaultyBus:
+        return FaultyBus(SimBus(self.medium, name), spec, lambda: self.medium.time_s,
+                         seed=self._seed * 1000 + k + 1)
+
+    def _secoc(self, owners):
+        a = self.cfg.auth
+        if not a.enabled:
+            return None
+        return SecOC.for_node(bytes.fromhex(a.secret_hex), owners, a.algorithm, a.mac_bytes)
+
+    def _build(self, t_s: float, meas: list[Measurement], thrust_now_n) -> None:
+        f = self.cfg.faults
+        base = {
+            "rx_loss_probability": f.rx_loss_probability,
+            "burst_enter_probability": f.burst_enter_probability,
+            "burst_exit_probability": f.burst_exit_probability,
+            "rx_corrupt_probability": f.rx_corrupt_probability,
+        }
+        m_spec = FaultSpec(**base, silent_from_s=f.master_silent_from_s)
+        self.buses = [self._faulty("master", m_spec, 0)]
+        self.master = MasterNode(
+            self.buses[0], self.codec, range(self.n), self.node_config,
+            self._secoc([BROADCAST_KEY, *map(str, range(self.n))]), self.events,
+        )
+        hover_share_n = self.model.hover_thrust_total_n / self.n
+        for i in range(self.n):
+            silent = f.silent_from_s if f.silent_sub_uav == i + 1 else None
+            bus = self._faulty(f"sub{i + 1}", FaultSpec(**base, silent_from_s=silent), i + 1)
+            self.buses.append(bus)
+            self.slaves.append(
+                SlaveNode(
+                    bus, self.codec, i, self.node_config, self._secoc([BROADCAST_KEY, str(i)]),
+                    self.events,
+                    initial_q_wxyz=meas[i].q_wxyz,
+                    initial_thrust_n=float(thrust_now_n[i]),
+                    failsafe_thrust_n=self.cfg.failsafe_thrust_fraction * hover_share_n,
+                    telemetry_phase_s=i / (self.n * self.cfg.telemetry_rate_hz),
+                )
+            )
+        if f.bus_off_node is not None:
+            name = "master" if f.bus_off_node == "master" else f"sub{f.bus_off_node}"
+            self.medium.inject_tx_errors(name, f.bus_off_at_s, f.bus_off_at_s + f.bus_off_fault_s)
+        self._next_group_s = t_s
+
+    # ---- the loop's interface -------------------------------------------------------------
+    @staticmethod
+    def measure(plant, state, thrust_cmd_n) -> list[Measurement]:
+        """Each sub-UAV's telemetry from the plant state."""
+        n = plant.n
+        _, _, _, w_sub, T = plant.unpack(state.x)
+        q_xyzw = Rotation.from_matrix(state.R[1:]).as_quat()
+        joint_deg = np.degrees(plant.joint_angles_rad(state))
+        m = plant.model
+        sat = (thrust_cmd_n > m.thrust_max_n) | (thrust_cmd_n < m.thrust_min_n)
+        return [
+            Measurement(
+                np.array([q_xyzw[i, 3], q_xyzw[i, 0], q_xyzw[i, 1], q_xyzw[i, 2]]),
+                w_sub[i].copy(), float(T[i]), float(joint_deg[i]), bool(sat[i]),
+            )
+            for i in range(n)
+        ]
+
+    def step(self, t_s: float, thrust_cmd_n, R_cmd, meas: list[Measurement]):
+        """Run the bus to t_s; return what each sub-UAV applies: (thrust (n,), R (n,3,3))."""
+        if self.master is None:
+            self._build(t_s, meas, [m.thrust_n for m in meas])
+        self.t_s = t_s
+        self.medium.advance_to(t_s)
+        outs = [s.step(t_s, meas[i]) for i, s in enumerate(self.slaves)]
+        for i, s in enumerate(self.slaves):
+            if s.applied_group != self._last_applied[i] and s.applied_group in self._release_s:
+                self._applied_latency_s.append(t_s - self._release_s[s.applied_group])
+            self._last_applied[i] = s.applied_group
+        setpoints = None
+        if t_s >= self._next_group_s - 1e-9:
+            self._next_group_s += 1.0 / self.cfg.setpoint_rate_hz
+            q_xyzw = Rotation.from_matrix(R_cmd).as_quat()
+            setpoints = {
+                i: (np.array([q_xyzw[i, 3], *q_xyzw[i, :3]]), float(thrust_cmd_n[i]))
+                for i in range(self.n)
+            }
+        self.master.step(t_s, setpoints)
+        if setpoints is not None:
+            mod = self.codec.commit_group_modulus
+            self._release_s[self.master.group % mod] = t_s
+        self._react_to_failures(t_s)
+        thrust = np.array([o[1] for o in outs])
+        q = np.array([o[0] for o in outs])
+        R = Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_matrix()
+        return thrust, R
+
+    def _react_to_failures(self, t_s: float) -> None:
+        for a in self.master.failed:
+            if a in self._handled_failed:
+                continue
+            self._handled_failed.add(a)
+            if self.cfg.exclude_failed and self.allocator.exclude(a):
+                self.excluded_sub_uavs.append(a + 1)
+                self.master.event(t_s, "sub_uav_excluded", f"sub-UAV {a + 1}")
+            else:
+                self.exclusion_impossible = True
+                live = [i for i in range(self.n) if i not in self.master.failed]
+                self.master.event(
+                    t_s, "exclusion_impossible",
+                    f"sub-UAV {a + 1}: the rest cannot keep rank(B) = 6; LAND to all",
+                )
+                self.master.emergency(t_s, "LAND", live)
+
+    def finish(self, duration_s: float | None = None) -> dict:
+        """End of the run: close the node buses and return :meth:`summary`."""
+        out = self.summary(duration_s)
+        for b in getattr(self, "buses", []):
+            b.shutdown()
+        return out
+
+    # ---- results ---------------------------------------------------------------------------
+    def commit_latencies_s(self) -> np.ndarray:
+        commit_id = self.codec.frame_id("COMMIT")
+        return np.array(
+            [
+                r.t_delivered_s - r.t_queued_s
+                for r in self.medium.records
+                if r.arbitration_id == commit_id and r.t_delivered_s is not None
+            ]
+        )
+
+    def summary(self, duration_s: float | None = None) -> dict:
+        med = self.medium
+        t_end = self.t_s if duration_s is None else duration_s
+        delivered = sum(r.t_delivered_s is not None for r in med.records)
+        dropped = sum(r.dropped is not None for r in med.records)
+        nodes = [self.master, *self.slaves] if self.master else []
+        counts = {nd.name: dict(sorted(nd.counts.items())) for nd in nodes}
+        injected = {b.inner.name: dict(b.counts) for b in getattr(self, "buses", []) if b.counts}
+        return {
+            "kind": self.cfg.kind,
+            "nominal_bitrate_bps": self.cfg.nominal_bitrate_bps,
+            "data_bitrate_bps": self.cfg.data_bitrate_bps if self.cfg.kind == "fd" else None,
+            "auth": self.cfg.auth.enabled,
+            "setpoint_rate_hz": self.cfg.setpoint_rate_hz,
+            "telemetry_rate_hz": self.cfg.telemetry_rate_hz,
+            "load": med.busy_s / t_end if t_end > 0 else None,
+            "frames_queued": len(med.records),
+            "frames_delivered": delivered,
+            "frames_dropped_bus_off": dropped,
+            "error_frames": med.error_frames,
+            "bus_off_events": [{"t_s": t, "node": nd} for t, nd in med.bus_off_events],
+            "setpoint_latency_s": percentiles(self.commit_latencies_s()),
+            "applied_latency_s": percentiles(self._applied_latency_s),
+            "failed_sub_uavs": [a + 1 for a in (self.master.failed if self.master else [])],
+            "excluded_sub_uavs": list(self.excluded_sub_uavs),
+            "exclusion_impossible": self.exclusion_impossible,
+            "counts": counts,
+            "faults_injected": injected,
+            "events_total": len(self.events),
+            "events": [asdict(e) for e in self.events[:MAX_EVENTS_IN_SUMMARY]],
+        }
