@@ -191,9 +191,9 @@ def _fmt(x, spec: str = ".3g", unit: str = "") -> str:
 def _solver_times(summary: dict) -> str:
     solver = summary.get("solver") or {}
     items = [
-        f"{k} {_fmt(v)}"
+        f"{k.removeprefix('solve_time_')} {_fmt(v)}"
         for k, v in solver.items()
-        if "time" in k and isinstance(v, int | float) and not isinstance(v, bool)
+        if k.startswith("solve_time") and isinstance(v, int | float) and not isinstance(v, bool)
     ]
     return ", ".join(items) if items else _MISSING
 

@@ -26,7 +26,8 @@ WALL_CLOCK_FIELDS = {"wall_time_s", "realtime_factor"}
 def deterministic(key: str) -> bool:
     if key in WALL_CLOCK_FIELDS:
         return False
-    return not (key.startswith(SOLVER_PREFIX) and ("time" in key or "wall" in key))
+    # solver timings are wall clock: *time*, *_ms (e.g. first_solve_ms)
+    return not (key.startswith(SOLVER_PREFIX) and ("time" in key or key.endswith("_ms")))
 
 
 def _same(a: Any, b: Any) -> bool:

@@ -85,7 +85,7 @@ def campaign_summary(campaign: Campaign, rows: list[dict]) -> dict[str, Any]:
         "obstacle": _num(rows, "min_obstacle_clearance_m") < 0.0,
     }
     solver_time_keys = sorted(
-        {key for r in rows for key in r if key.startswith(SOLVER_PREFIX) and "time" in key}
+        {key for r in rows for key in r if key.startswith(f"{SOLVER_PREFIX}solve_time")}
     )
     init_err = _num(rows, "initial_position_error_m")
     conv = np.array([s == "converged" for s in status])

@@ -1,0 +1,65 @@
+"""`iap compare` on both paper scenarios: one table, overlays, diagnosis, report."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from iap.analysis.compare import TABLE_ROWS, parse_controllers
+from iap.control.registry import CONTROLLER_KINDS
+from iap.errors import ScenarioError
+
+
+def run_cli(*args):
+    proc = subprocess.run(
+        [sys.executable, "-m", "iap.cli.app", *args], capture_output=True, text=True, timeout=900
+    )
+    return proc.returncode, proc.stdout + proc.stderr
+
+
+@pytest.mark.parametrize("scenario", ["paper-flight", "paper-sim"])
+def test_compare_paper_scenarios(tmp_path, scenario):
+    kinds = ",".join(CONTROLLER_KINDS)  # every registered controller, as the default
+    code, out = run_cli(
+        "compare", scenario, "--controllers", kinds, "--duration", "3", "--out", str(tmp_path)
+    )
+    assert code == 0, out
+    data = json.loads((tmp_path / "comparison.json").read_text())
+    assert data["controllers"] == list(CONTROLLER_KINDS)
+    assert list(data["table"]) == [label for label, _ in TABLE_ROWS]
+    for kind in CONTROLLER_KINDS:
+        s = json.loads((tmp_path / kind / "summary.json").read_text())
+        assert s["controller"] == kind and s["simulated_s"] == pytest.approx(3.0)
+        assert data["table"]["status"][kind] == s["status"]
+        assert kind in out and data["diagnosis"][kind]["text"].startswith("status")
+    html = (tmp_path / "report.html").read_text()
+    assert "Comparison" in html and html.count("data:image/png;base64") == 5
+    for png in ("compare_errors.png", "compare_speed.png", "compare_saturation.png"):
+        assert (tmp_path / png).stat().st_size > 1000
+    if scenario == "paper-sim":
+        assert data["table"]["obstacle clearance"]["pid"].endswith(" m")
+
+
+def test_pid_from_the_paper_initial_error_is_explained(tmp_path):
+    """From the paper's 13 m error the PID saturates and breaks the speed bound."""
+    code, out = run_cli(
+        "compare",
+        "paper-flight",
+        "--controllers",
+        "geometric,pid",
+        "--out",
+        str(tmp_path),
+        "--no-plots",
+    )
+    assert code == 0, out
+    d = json.loads((tmp_path / "comparison.json").read_text())["diagnosis"]
+    assert d["pid"]["clipped_fraction"] > 0.0 and d["pid"]["over_speed_s"] > 0.0
+    assert d["geometric"]["over_speed_s"] == 0.0
+    assert "saturation" in d["pid"]["text"] and "windup" in d["pid"]["text"]
+
+
+@pytest.mark.parametrize("text", ["", "geometric,magic", "pid,pid"])
+def test_bad_controller_list_names_the_option(text):
+    with pytest.raises(ScenarioError, match="--controllers"):
+        parse_controllers(text)
