@@ -228,3 +228,21 @@ def test_cli_px4_endpoint_serves_for_a_while(capsys):
     port = free_udp_port()
     code = main(["px4-endpoint", "--links", f"udpin:127.0.0.1:{port}", "--duration", "0.2"])
     assert code == 0 and "setpoints" in capsys.readouterr().out
+
+
+def test_serial_links_take_their_baud_rate_and_a_missing_device_is_one_line(capsys):
+    from iap.cli.px4_cmd import _split_links
+    from iap.px4.mavlink import Px4Error, check_url, open_link
+
+    assert _split_links(["/dev/ttyTHS1,921600,/dev/ttyUSB0", "udpout:127.0.0.1:5"]) == [
+        "/dev/ttyTHS1,921600", "/dev/ttyUSB0", "udpout:127.0.0.1:5"]
+    assert check_url("/dev/ttyUSB0,57600", "x") == "/dev/ttyUSB0,57600"
+    with pytest.raises(Px4Error, match="integer baud rate"):
+        check_url("/dev/ttyUSB0,fast", "x")
+    with pytest.raises(Px4Error, match=r"option '--links\[1\]': expected a link that can be opened"):
+        open_link("/dev/ttyIAP-NO-SUCH-DEVICE", 200, 191, field="--links[1]")
+    code = main(["px4-bridge", "paper-flight", "--links",
+                 "udpout:127.0.0.1:9,/dev/ttyIAP-NO-SUCH-DEVICE,57600,udpout:127.0.0.1:9",
+                 "--duration", "0.1", "--no-realtime"])
+    err = capsys.readouterr().err
+    assert code == 2 and "error: option '--links[1]': expected a link that can be opened" in err

@@ -25,6 +25,17 @@ def _split(values: list[str] | None) -> list[str]:
     return out
 
 
+def _split_links(values: list[str] | None) -> list[str]:
+    """Link addresses; a number right after a serial device is its baud rate."""
+    out: list[str] = []
+    for item in _split(values):
+        if item.isdigit() and out and out[-1].startswith("/dev/") and "," not in out[-1]:
+            out[-1] += "," + item
+        else:
+            out.append(item)
+    return out
+
+
 def _ints(text: str | None, n: int, field: str, default: list[int]) -> list[int]:
     from iap.px4.mavlink import Px4Error
 
@@ -119,7 +130,7 @@ def px4_bridge(
         overrides["duration_s"] = duration
     if overrides:
         sc = with_overrides(sc, **overrides)
-    urls = _split(links)
+    urls = _split_links(links)
     n = len(urls)
     ids = _ints(sysids, n, "--sysids", list(range(1, n + 1)))
     specs = [LinkSpec(u, s, compid) for u, s in zip(urls, ids, strict=True)]
@@ -155,8 +166,10 @@ def px4_bridge(
         heartbeat_timeout_s=heartbeat_timeout,
     )
     t = Table(
-        "link", "sysid", "sent", "ATTITUDE", "HEARTBEAT", "lost", "rejected", "err mean/max (deg)",
-        "healthy", title=f"{rep['scenario']}: {rep['status']} after {rep['simulated_s']:.2f} s",
+        "link", "sys", "sent", "ATT", "HB", "lost", "bad", "err deg mean/max", "ok",
+        title=f"{rep['scenario']}: {rep['status']} after {rep['simulated_s']:.2f} s",
+        caption="ATT, HB: ATTITUDE, HEARTBEAT received; lost: heartbeat losses; "
+        "bad: frames rejected (CRC, signature)",
     )
     for d in rep["links"]:
         mean, mx = d["attitude_error_mean_deg"], d["attitude_error_max_deg"]
@@ -200,7 +213,7 @@ def px4_endpoint(
 
     if not (math.isfinite(time_constant) and time_constant > 0):
         raise Px4Error("--time-constant", "a positive time in s", time_constant)
-    urls = _split(links)
+    urls = _split_links(links)
     ids = _ints(sysids, len(urls), "--sysids", list(range(1, len(urls) + 1)))
     signs = _signings(signing, signing_key, len(urls))
     eps = []
