@@ -128,6 +128,24 @@ def test_20_run_campaign_on_a_local_cluster_and_exact_replay(tmp_path):
     assert (tmp_path / "replay" / "controller_scenario.json").is_file()
 
 
+def test_the_tasks_of_a_lost_worker_are_rerun(tmp_path):
+    """Kill a worker process (SIGKILL) after its first run: its tasks run elsewhere."""
+    camp = prepare(tmp_path / "c", _spec(duration=2.0), 12, False)
+    killed = []
+
+    def kill_once(row):
+        if not killed:
+            killed.append(row["worker_pid"])
+            os.kill(row["worker_pid"], signal.SIGKILL)
+
+    out = run_campaign(camp, n_workers=2, on_row=kill_once)
+    rows = load_rows(camp.dir)
+    assert killed and [r["index"] for r in rows] == list(range(12))
+    assert ResultStore(camp.dir).recorded_indices().__len__() == 12
+    assert out.errors == 0 and all(r["status"] != "error" for r in rows)
+    assert {r["worker_pid"] for r in rows} - set(killed)  # others (or a restart) took over
+
+
 def test_a_run_that_raises_is_recorded_with_its_error(tmp_path):
     # a negative sampled mass fails validation inside the run: recorded, not dropped
     camp = prepare(

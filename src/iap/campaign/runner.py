@@ -187,7 +187,8 @@ def _client(scheduler: str | None, n_workers: int | None):
         n_workers=n_workers or os.cpu_count() or 1,
         threads_per_worker=1,
         processes=True,
-        dashboard_address=None,
+        host="127.0.0.1",  # the embedded cluster listens on loopback only
+        dashboard_address=":0",  # any free port (no clash with another cluster's 8787)
         silence_logs=logging.ERROR,
     )
     return Client(cluster), cluster
@@ -199,11 +200,15 @@ def run_campaign(
     scheduler: str | None = None,
     n_workers: int | None = None,
     progress: Callable[[int, int, int], None] | None = None,
+    on_row: Callable[[dict], None] | None = None,
     flush_every_s: float = 2.0,
     flush_every_rows: int = 64,
     max_resubmits: int = 3,
 ) -> CampaignOutcome:
-    """Run every index of ``campaign`` not yet recorded; ``progress(done, total, errors)``."""
+    """Run every index of ``campaign`` not yet recorded.
+
+    ``progress(done, total, errors)`` after each run; ``on_row(row)`` with each row.
+    """
     from dask.distributed import as_completed
 
     store = ResultStore(campaign.dir)
@@ -259,6 +264,8 @@ def run_campaign(
             if len(buffer) >= flush_every_rows or now - last_flush >= flush_every_s:
                 store.append(buffer)
                 buffer, last_flush = [], now
+            if on_row:
+                on_row(row)
             if progress:
                 progress(done, campaign.n_runs, errors)
     finally:

@@ -125,7 +125,7 @@ def print_summary(s: dict) -> None:
     console.print(t)
     if s["worst_cases"]:
         w = Table(title="worst cases")
-        for c in ("index", "status", "init err (m)", "final err (m)", "replay"):
+        for c in ("index", "status", "init err (m)", "final err (m)", "message"):
             w.add_column(c)
         for c in s["worst_cases"][:5]:
             w.add_row(
@@ -133,9 +133,11 @@ def print_summary(s: dict) -> None:
                 str(c["status"]),
                 _g(c["initial_position_error_m"]),
                 _g(c["final_position_error_m"]),
-                c["replay"],
+                c["message"][:60],
             )
         console.print(w)
+        for c in s["worst_cases"][:5]:
+            console.print(f"replay: {c['replay']}", soft_wrap=True)
 
 
 def _g(x) -> str:
