@@ -254,22 +254,29 @@ class MasterNode(_Node):
             for v in self.views.values():
                 v.last_rx_s = t_s
             self._next_hb_s = t_s
-        if self.watch_controller(t_s):
-            self.mode = MASTER_MODES["RUN"]
-            if self._current:
-                self._unsent = True
+        if self.watch_controller(t_s) and self._current:
+            self._unsent = True  # the group held during bus-off goes out now
+        bus_off = self._bus_state == can.BusState.ERROR
+        if bus_off:
+            self.mode = MASTER_MODES["HOLD"]
         for dec in self.poll(t_s):
             self._handle(t_s, dec)
-        for v in self.views.values():
-            if not v.failed and t_s - v.last_rx_s > self.config.node_timeout_s:
-                self.mark_failed(t_s, v.address, f"silent for {t_s - v.last_rx_s:.4f} s")
+        if not bus_off:  # a controller that is bus-off also hears nothing
+            for v in self.views.values():
+                if not v.failed and t_s - v.last_rx_s > self.config.node_timeout_s:
+                    self.mark_failed(t_s, v.address, f"silent for {t_s - v.last_rx_s:.4f} s")
         if setpoints is not None:
             self._current = dict(setpoints)
             self.group += 1
-            self._send_group(t_s, self._current.keys())
-        elif self._unsent and self._current:
+            if bus_off:
+                self._unsent = True
+            else:
+                self._send_group(t_s, self._current.keys())
+        elif self._unsent and self._current and not bus_off:
             self.event(t_s, "group_resent", f"group {self.group}")
             self._send_group(t_s, self._current.keys())
+        if bus_off:
+            return
         if t_s >= self._next_hb_s:
             self._next_hb_s = max(self._next_hb_s + 1.0 / self.config.heartbeat_rate_hz, t_s)
             self._hb_seq += 1

@@ -55,7 +55,7 @@ def bus(
     timing = timing_of(cfg)
     an = analyse(model.n, timing, cfg.setpoint_rate_hz, cfg.telemetry_rate_hz,
                  cfg.heartbeat_rate_hz, cfg.auth.enabled, cfg.auth.mac_bytes)
-    console = Console(width=max(Console().width, 110))
+    console = Console(width=max(Console().width, 110), soft_wrap=True)
     rates = f"{cfg.nominal_bitrate_bps / 1e6:g} Mbit/s"
     if cfg.kind == "fd":
         rates += f", data {cfg.data_bitrate_bps / 1e6:g} Mbit/s"

@@ -1,0 +1,203 @@
+"""Every Swarmlink fault injected on the python-can virtual bus: detection time and reaction.
+
+Times are simulated (the rig steps every node every 4 ms), so the bounds are exact.
+"""
+
+from __future__ import annotations
+
+import can
+import numpy as np
+import pytest
+from bus_rig import TICK_S, Rig, virtual_bus
+
+from iap.bus.codec import NODE_MODES
+from iap.bus.faults import FaultSpec
+from iap.bus.nodes import NodeConfig
+
+CFG = NodeConfig()  # timeouts 0.1 s, telemetry 50 Hz, heartbeat 10 Hz, resend margin 6 ms
+
+
+def test_random_loss_lost_setpoints_are_detected_and_resent():
+    # groups every 100 ms, so a re-send (after the next telemetry) is what recovers; the
+    # master timeout spans more than two group periods (the schema enforces that)
+    cfg = NodeConfig(master_timeout_s=0.35)
+    rig = Rig(n=3, faults={"sub1": FaultSpec(rx_loss_probability=0.2)}, setpoint_period_s=0.1,
+              seed=4, config=cfg)
+    rig.run_until(4.0)
+    s1 = rig.slaves[0]
+    resends = [e for e in rig.events if e.kind == "setpoint_resent" and "address 0" in e.detail]
+    assert rig.buses[1].counts["rx_lost"] > 0
+    assert resends, "a lost setpoint or commit must be re-sent"
+    for e in resends:  # detected by the next telemetry after the margin
+        g = int(e.detail.rsplit(" ", 1)[1])
+        delay = e.t_s - rig.release_s[g]
+        assert CFG.resend_margin_s < delay <= 1 / CFG.telemetry_rate_hz + CFG.resend_margin_s \
+            + 2 * TICK_S
+    applied = s1.counts["groups_applied"]
+    assert applied >= 0.8 * len(rig.sent)  # 64 % of groups get through without re-sends
+    assert rig.slaves[1].counts["groups_applied"] >= len(rig.sent) - 1
+    assert not rig.master.failed and s1.mode == NODE_MODES["ACTIVE"]
+    rig.close()
+
+
+def test_burst_loss_longer_than_the_timeout_gives_failsafe_then_resume():
+    # mean burst 1 / 0.004 = 250 frames ~ 0.4 s of traffic at sub1 (it hears all frames)
+    spec = FaultSpec(burst_enter_probability=0.002, burst_exit_probability=0.004)
+    rig = Rig(n=3, faults={"sub1": spec}, seed=2)
+    rig.run_until(6.0)
+    s1 = rig.slaves[0]
+    assert rig.buses[1].counts["rx_lost_burst"] > 100
+    lost = [e for e in rig.events if e.kind == "master_lost" and e.node == "sub1"]
+    assert lost, "a burst longer than master_timeout_s must trip the failsafe"
+    for e in lost:
+        silent = float(e.detail.split()[2])
+        assert CFG.master_timeout_s - 1e-4 <= silent <= CFG.master_timeout_s + TICK_S + 1e-4
+    assert rig.master.counts["resume_sent"] >= 1
+    assert s1.counts["mode_changed"] >= 1  # FAILSAFE -> ACTIVE on RESUME
+    rig.run_until(rig.t + 0.3)
+    if not rig.buses[1]._burst_bad:
+        assert s1.mode == NODE_MODES["ACTIVE"]
+    rig.close()
+
+
+def _commit_masks(rig, t_from):
+    sniff = virtual_bus(rig.channel)
+    masks = []
+    rig.run_until(t_from)
+    while sniff.recv(0) is not None:
+        pass
+
+    def grab(r):
+        while (m := sniff.recv(0)) is not None:
+            if m.arbitration_id == r.codec.frame_id("COMMIT"):
+                masks.append(int(r.codec.decode(m.arbitration_id, m.data).signals["node_mask"]))
+
+    rig.run_until(rig.t + 0.2, grab)
+    sniff.shutdown()
+    return masks
+
+
+def test_silent_sub_uav_is_marked_failed_within_the_timeout_and_excluded():
+    t_silent = 0.5
+    rig = Rig(n=3, faults={"sub2": FaultSpec(silent_from_s=t_silent)})
+    rig.run_until(t_silent + 0.2)
+    e = rig.first_event("node_failed")
+    assert e is not None and "address 1" in e.detail
+    last_rx = rig.master.views[1].last_rx_s
+    assert last_rx < t_silent
+    assert CFG.node_timeout_s < e.t_s - last_rx <= CFG.node_timeout_s + TICK_S + 1e-9
+    assert e.t_s - t_silent <= CFG.node_timeout_s + TICK_S + 1e-9
+    assert rig.master.failed == [1]
+    # reaction: EMERGENCY KILL to it (its receiver still works), left out of every COMMIT
+    assert rig.first_event("emergency_sent").detail == "KILL to mask 0x00000002"
+    assert rig.slaves[1].mode == NODE_MODES["EMERGENCY"] and rig.slaves[1].output()[1] == 0.0
+    masks = _commit_masks(rig, rig.t)
+    assert masks and all(m == 0b101 for m in masks)
+    assert rig.slaves[0].mode == NODE_MODES["ACTIVE"]
+    rig.close()
+
+
+def test_master_loss_sends_every_slave_to_failsafe_within_the_timeout():
+    t_silent = 0.4
+    rig = Rig(n=3, faults={"master": FaultSpec(silent_from_s=t_silent)})
+    rig.run_until(t_silent + 0.3)
+    for s in rig.slaves:
+        e = rig.first_event("master_lost", s.name)
+        assert e is not None
+        assert e.t_s - t_silent <= CFG.master_timeout_s + TICK_S + 1e-9
+        assert CFG.master_timeout_s - 1e-4 <= float(e.detail.split()[2])
+        q, T = s.output()
+        assert s.mode == NODE_MODES["FAILSAFE"]
+        assert T == pytest.approx(9.5)  # failsafe thrust
+        assert q[1] == pytest.approx(0.0) and q[2] == pytest.approx(0.0)  # level
+    rig.close()
+
+
+def test_crc_detected_corruption_gives_error_frames_and_no_data_loss():
+    rig = Rig(n=3, faults={"sub3": FaultSpec(rx_crc_error_probability=0.2)}, seed=1)
+    rig.run_until(1.0)
+    s3 = rig.slaves[2]
+    assert s3.counts["rx_error_frame"] == rig.buses[3].counts["rx_crc_error"] > 0
+    assert s3.counts["groups_applied"] >= len(rig.sent) - 1  # retransmitted copies arrive
+    rig.close()
+
+
+def test_corruption_past_the_crc_classic_is_counted_and_gross_errors_rejected():
+    """Classic frames have no room for a MAC: only implausible values can be caught."""
+    rig = Rig(n=3, faults={"sub1": FaultSpec(rx_corrupt_probability=0.5)}, seed=3)
+    rig.run_until(1.0)
+    s1 = rig.slaves[0]
+    assert rig.buses[1].counts["rx_corrupted"] > 50
+    q, _ = s1.output()
+    assert np.linalg.norm(q) == pytest.approx(1.0)  # always a unit quaternion
+    junk = virtual_bus(rig.channel)  # a corrupted SETPOINT with |(x, y, z)| > 1
+    f = rig.codec.encode("SETPOINT", {"q_x": 0.9, "q_y": 0.9, "q_z": 0.0, "thrust": 30.0,
+                                      "group_seq": (rig.master.group + 1) % 16}, 0)
+    before = s1.counts["rx_rejected_invalid"]
+    junk.send(can.Message(arbitration_id=f.arbitration_id, data=f.data, is_extended_id=False))
+    s1.step(rig.t)
+    assert s1.counts["rx_rejected_invalid"] == before + 1
+    junk.shutdown()
+    rig.close()
+
+
+def test_corruption_past_the_crc_fd_with_mac_is_always_rejected():
+    rig = Rig(n=3, fd=True, auth=True, faults={"sub1": FaultSpec(rx_corrupt_probability=0.5)},
+              seed=3)
+    applied = []
+    rig.run_until(2.0, lambda r: applied.append((r.slaves[0].applied_group,
+                                                 r.slaves[0].output()[1])))
+    s1 = rig.slaves[0]
+    assert s1.counts["rx_rejected_mac"] > 20
+    assert s1.counts["rx_rejected_invalid"] == 0  # nothing corrupted got as far as decoding
+    lsb = rig.codec.message("SETPOINT").get_signal_by_name("thrust").scale
+    for g, T in applied:  # every applied thrust is exactly one the master sent
+        if g in rig.sent:
+            assert abs(T - rig.sent[g][0][1]) <= 0.5 * lsb + 1e-9
+    rig.close()
+
+
+@pytest.mark.parametrize("duration_s,slaves_failsafe", [(0.05, False), (0.3, True)])
+def test_master_bus_off_hold_and_resend_after_recovery(duration_s, slaves_failsafe):
+    t_off = 0.5
+    spec = FaultSpec(bus_off_from_s=t_off, bus_off_duration_s=duration_s)
+    rig = Rig(n=3, faults={"master": spec})
+    rig.run_until(t_off + duration_s + 0.3)
+    off = rig.first_event("bus_off", "master")
+    back = rig.first_event("bus_off_recovered", "master")
+    assert off is not None and t_off <= off.t_s <= t_off + TICK_S  # seen at the next instant
+    assert back is not None and t_off + duration_s <= back.t_s <= t_off + duration_s + TICK_S
+    # a group (the held one, or a new one due at that instant) goes out at once
+    assert rig.first_event("tx_recovered").t_s == back.t_s
+    assert rig.master.counts["group_resent"] <= 1
+    assert not rig.master.failed  # its own bus-off is not the sub-UAVs' fault
+    lost = [rig.first_event("master_lost", s.name) for s in rig.slaves]
+    assert all(lost) == slaves_failsafe and any(lost) == slaves_failsafe
+    for s in rig.slaves:  # everyone back to ACTIVE (RESUME after a failsafe)
+        assert s.mode == NODE_MODES["ACTIVE"]
+        assert s.applied_group == rig.master.group or s.applied_group == rig.master.group - 1
+    rig.close()
+
+
+def test_sub_uav_bus_off_longer_than_timeout_is_marked_failed():
+    spec = FaultSpec(bus_off_from_s=0.3, bus_off_duration_s=0.5)
+    rig = Rig(n=3, faults={"sub3": spec})
+    rig.run_until(0.6)
+    e = rig.first_event("node_failed")
+    assert e is not None and "address 2" in e.detail
+    assert e.t_s - 0.3 <= CFG.node_timeout_s + TICK_S + 1e-9
+    assert rig.slaves[2].counts["bus_off"] == 1 and rig.slaves[2].counts["tx_failed"] > 0
+    rig.close()
+
+
+def test_unknown_ids_and_short_frames_are_counted_not_crashing():
+    rig = Rig(n=3)
+    rig.run_until(0.05)
+    junk = virtual_bus(rig.channel)
+    junk.send(can.Message(arbitration_id=0x7F0, data=b"\x01", is_extended_id=False))
+    junk.send(can.Message(arbitration_id=0x040, data=b"\x01\x02", is_extended_id=False))
+    rig.run_until(rig.t + 0.01)
+    assert rig.master.counts["rx_rejected_invalid"] >= 1
+    assert rig.slaves[0].counts["rx_rejected_invalid"] >= 2  # unknown ID, short SETPOINT
+    junk.shutdown()
+    rig.close()
