@@ -109,4 +109,6 @@ def summarize(result, model, bounds: WrenchBounds) -> dict:
     }
     if result.controller_stats is not None:
         summary["solver"] = result.controller_stats
+    if getattr(result, "bus", None) is not None:
+        summary["bus"] = result.bus
     return summary
