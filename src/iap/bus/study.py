@@ -17,6 +17,7 @@ while this is shorter than the group period and the load is below 1 (else None).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -96,6 +97,29 @@ def representative_frames(codec: SwarmlinkCodec, secoc: SecOC | None, rng, n_sam
     return out
 
 
+@lru_cache(maxsize=64)
+def message_times(timing: BusTiming, auth: bool = False, mac_bytes: int = 8, seed: int = 0):
+    """Per periodic function: (payload B, wire B, mean bits, worst bits, mean s, worst s)."""
+    codec = SwarmlinkCodec(timing.fd)
+    secoc = (
+        SecOC.for_node(bytes(16), ["master", *map(str, range(32))], mac_bytes=mac_bytes)
+        if auth
+        else None
+    )
+    frames = representative_frames(codec, secoc, np.random.default_rng(seed))
+    out = {}
+    for name, samples in frames.items():
+        wire_bytes = len(samples[0][1])
+        bits = [timing.frame_bits(i, d) for i, d in samples]
+        wc = timing.worst_case_bits(wire_bytes)
+        out[name] = (
+            codec.payload_length(name), wire_bytes, float(np.mean([b.total for b in bits])),
+            wc.total, float(np.mean([timing.duration_s(b) for b in bits])),
+            timing.duration_s(wc),
+        )
+    return out
+
+
 def analyse(
     n: int,
     timing: BusTiming,
@@ -107,39 +131,27 @@ def analyse(
     seed: int = 0,
 ) -> BusAnalysis:
     """Load (typical and worst case) and worst-case setpoint latency for n sub-UAVs."""
-    codec = SwarmlinkCodec(timing.fd)
-    secoc = SecOC.for_node(bytes(16), ["master", *map(str, range(32))], mac_bytes=mac_bytes) \
-        if auth else None
-    frames = representative_frames(codec, secoc, np.random.default_rng(seed))
+    times = message_times(timing, auth, mac_bytes, seed)
+    telemetry = ("TELEMETRY",) if timing.fd else ("TELEMETRY_ATT", "TELEMETRY_AUX")
     rates = {
         "SETPOINT": n * setpoint_rate_hz,
         "COMMIT": setpoint_rate_hz,
         "HEARTBEAT_NODE": n * heartbeat_rate_hz,
         "HEARTBEAT_MASTER": heartbeat_rate_hz,
+        **{name: n * telemetry_rate_hz for name in telemetry},
     }
-    for name in codec.telemetry_names:
-        rates[name] = n * telemetry_rate_hz
     lines, load_t, load_w = [], 0.0, 0.0
-    worst_s, typ_s = {}, {}
     for name, fps in rates.items():
-        samples = frames[name]
-        wire_bytes = len(samples[0][1])
-        bits = [timing.frame_bits(i, d) for i, d in samples]
-        t_typ = float(np.mean([timing.duration_s(b) for b in bits]))
-        wc = timing.worst_case_bits(wire_bytes)
-        t_wc = timing.duration_s(wc)
-        worst_s[name], typ_s[name] = t_wc, t_typ
+        payload, wire, bits_t, bits_w, t_typ, t_wc = times[name]
         load_t += fps * t_typ
         load_w += fps * t_wc
-        lines.append(TrafficLine(name, fps, codec.payload_length(name), wire_bytes,
-                                 float(np.mean([b.total for b in bits])), wc.total))
-    blocking = max(worst_s[k] for k in (*codec.telemetry_names, "HEARTBEAT_NODE",
-                                        "HEARTBEAT_MASTER"))
-    R = blocking + n * worst_s["SETPOINT"] + worst_s["COMMIT"]
+        lines.append(TrafficLine(name, fps, payload, wire, bits_t, bits_w))
+    blocking = max(times[k][5] for k in (*telemetry, "HEARTBEAT_NODE", "HEARTBEAT_MASTER"))
+    R = blocking + n * times["SETPOINT"][5] + times["COMMIT"][5]
     ok = load_w < 1.0 and R <= 1.0 / setpoint_rate_hz
     return BusAnalysis(
         n, lines, load_t, load_w, R if ok else None,
-        n * typ_s["SETPOINT"] + typ_s["COMMIT"],
+        n * times["SETPOINT"][4] + times["COMMIT"][4],
     )
 
 

@@ -117,7 +117,9 @@ def _fly(sc, console) -> dict:
         f"{i['settling_time_s']} s; bus {b['status']}, settling {b['settling_time_s']} s "
         f"(change {'-' if d is None else f'{d:+.3f} s'}); bus load {bb['load']:.1%}, setpoint "
         f"latency ms p50 {_ms(lat['p50'])} p99 {_ms(lat['p99'])} max {_ms(lat['max'])}; "
-        f"final error {b['final_position_error_m']:.3g} m (ideal {i['final_position_error_m']:.3g})"
+        f"final error {b['final_position_error_m']:.3g} m "
+        f"(ideal {i['final_position_error_m']:.3g})",
+        markup=False,
     )
     return {
         "controller": sc.controller.kind,
