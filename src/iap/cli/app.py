@@ -10,7 +10,16 @@ import sys
 
 import typer
 
-from iap.cli import check_cmd, run_cmd, scenarios_cmd, schema_cmd
+from iap.cli import (
+    bus_cmd,
+    campaign_cmd,
+    check_cmd,
+    compare_cmd,
+    px4_cmd,
+    run_cmd,
+    scenarios_cmd,
+    schema_cmd,
+)
 from iap.errors import IapError
 
 app = typer.Typer(
@@ -30,6 +39,12 @@ app.command("run")(run_cmd.run)
 app.command("scenarios")(scenarios_cmd.scenarios)
 app.command("check")(check_cmd.check)
 app.command("schema")(schema_cmd.schema)
+app.command("bus")(bus_cmd.bus)
+app.command("compare")(compare_cmd.compare)
+app.command("campaign")(campaign_cmd.campaign)
+app.command("px4-bridge")(px4_cmd.px4_bridge)
+app.command("px4-endpoint")(px4_cmd.px4_endpoint)
+app.command("gcs-send")(px4_cmd.gcs_send)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -41,6 +41,8 @@ class Reference:
     R: np.ndarray
     v_mps: np.ndarray = field(default_factory=lambda: np.zeros(3))
     a_mps2: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    w_radps: np.ndarray = field(default_factory=lambda: np.zeros(3))  # body rate of R
+    dw_radps2: np.ndarray = field(default_factory=lambda: np.zeros(3))  # its derivative
 
 
 @dataclass(frozen=True)

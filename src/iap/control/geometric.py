@@ -23,15 +23,30 @@ from iap.so3 import E3, vee
 
 
 def attitude_terminal_law(
-    R: np.ndarray, w: np.ndarray, R_d: np.ndarray, M_t: np.ndarray, k1: float, k2: float
+    R: np.ndarray,
+    w: np.ndarray,
+    R_d: np.ndarray,
+    M_t: np.ndarray,
+    k1: float,
+    k2: float,
+    w_ref: np.ndarray | None = None,
+    dw_ref: np.ndarray | None = None,
 ) -> np.ndarray:
-    """tau0 of (9)-(10) for a constant desired attitude R_d (body frame, N m)."""
+    """tau0 of (9)-(10) (body frame, N m), tracking R_d with body rate w_ref.
+
+    With a moving reference (R_d' = R_d w_ref^) the rate command of (9) carries the
+    reference's rate, w_d = -k1 e_R + R_e^T w_ref, and (10) its derivative; both reduce
+    to the paper's for a constant R_d.
+    """
+    w_ref = np.zeros(3) if w_ref is None else w_ref
+    dw_ref = np.zeros(3) if dw_ref is None else dw_ref
     R_e = R_d.T @ R
     e_R = vee(R_e)
-    w_d = -k1 * e_R
-    # d/dt e_R = 1/2 (tr(R_e) I - R_e^T) w0   (R_e' = R_e w0^ for constant R_d)
-    e_R_dot = 0.5 * (np.trace(R_e) * np.eye(3) - R_e.T) @ w
-    w_d_dot = -k1 * e_R_dot
+    w_ref_body = R_e.T @ w_ref
+    w_d = -k1 * e_R + w_ref_body
+    # d/dt e_R = 1/2 (tr(R_e) I - R_e^T) (w0 - R_e^T w_ref)
+    e_R_dot = 0.5 * (np.trace(R_e) * np.eye(3) - R_e.T) @ (w - w_ref_body)
+    w_d_dot = -k1 * e_R_dot - np.cross(w, w_ref_body) + R_e.T @ dw_ref
     return -k2 * M_t @ (w - w_d) + np.cross(w, M_t @ w) + M_t @ w_d_dot
 
 
@@ -86,7 +101,14 @@ class GeometricController(OuterController):
             self._speed_cap,
         )
         tau0 = attitude_terminal_law(
-            state.R, state.w_radps, ref.R, self._M_t, g.k1_per_s, g.k2_per_s
+            state.R,
+            state.w_radps,
+            ref.R,
+            self._M_t,
+            g.k1_per_s,
+            g.k2_per_s,
+            ref.w_radps,
+            ref.dw_radps2,
         )
         u = np.concatenate([F0, tau0])
         return ControlOutput(self.bounds.project(u, state.R), u)

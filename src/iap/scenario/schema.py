@@ -84,9 +84,49 @@ class InitialState(_Strict):
     angular_velocity_radps: Vec3 = (0.0, 0.0, 0.0)  # body
 
 
+class Waypoint(_Strict):
+    t_s: NonNegFloat
+    position_m: Vec3  # offset from [target] position_m, world (NED)
+    attitude_rotvec_rad: Vec3 = (0.0, 0.0, 0.0)  # R = R_target exp(rotvec^)
+
+
+class TargetTrajectory(_Strict):
+    """A time-varying target, relative to the [target] pose (docs/gmpc.md).
+
+    - "waypoints": position by a clamped cubic spline, attitude by a rotation spline
+      (scipy), held before the first and after the last waypoint;
+    - "figure_eight": horizontal lemniscate of Gerono around the target position,
+      p = (a_x sin(w t), a_y sin(2 w t)), w = 2 pi / period_s, with the attitude
+      R_target exp(roll e1) exp(pitch e2) exp(yaw e3), each angle
+      amplitude sin(2 pi t / period) on its own schedule.
+    Amplitudes ramp in smoothly (quintic) over ramp_s so the start is at rest.
+    """
+
+    kind: Literal["waypoints", "figure_eight"]
+    waypoints: list[Waypoint] = []
+    amplitude_m: tuple[float, float] = (3.0, 1.5)  # m, world x and y
+    period_s: PositiveFloat = 20.0
+    attitude_amplitude_deg: Vec3 = (0.0, 0.0, 0.0)  # roll, pitch, yaw
+    attitude_period_s: tuple[PositiveFloat, PositiveFloat, PositiveFloat] = (10.0, 10.0, 10.0)
+    ramp_s: NonNegFloat = 3.0
+
+    @model_validator(mode="after")
+    def _waypoints_ordered(self) -> TargetTrajectory:
+        if self.kind == "waypoints":
+            times = [w.t_s for w in self.waypoints]
+            if len(times) < 2 or any(b <= a for a, b in zip(times, times[1:], strict=False)):
+                raise cross_field_error(
+                    "target.trajectory.waypoints",
+                    "at least two waypoints with strictly increasing t_s",
+                    times,
+                )
+        return self
+
+
 class TargetState(_Strict):
     position_m: Vec3  # MP centre of mass, world (NED)
     attitude_rotvec_rad: Vec3 = (0.0, 0.0, 0.0)  # world from body
+    trajectory: TargetTrajectory | None = None  # time-varying target around this pose
 
 
 class Limits(_Strict):
@@ -133,10 +173,72 @@ class GeometricGains(_Strict):
     saturate_velocity: bool = True
 
 
+class PidGains(_Strict):
+    """Cascaded PID baseline (`pid`); tuning and step responses in docs/pid-baseline.md.
+
+    Gains act on accelerations (the controller scales them by its model's m_t and M_t),
+    so each loop is a double integrator with closed-loop polynomial
+    s^3 + kd s^2 + kp s + ki = (s + w)^2 (s + 0.2 w): w = 1.2 rad/s (position) and
+    4 rad/s (attitude), integral pole at 0.2 w.
+    """
+
+    position_kp_per_s2: PositiveFloat = 2.016  # w^2 + 0.4 w^2
+    position_ki_per_s3: NonNegFloat = 0.3456  # 0.2 w^3
+    position_kd_per_s: NonNegFloat = 2.64  # 2.2 w
+    attitude_kp_per_s2: PositiveFloat = 22.4
+    attitude_ki_per_s3: NonNegFloat = 12.8
+    attitude_kd_per_s: NonNegFloat = 8.8
+    # Anti-windup against the clip to U: back-calculation (Astrom & Hagglund) with a
+    # tracking time constant T_t = sqrt(Ti Td) per loop, clamping (hold a loop's
+    # integral while its output is clipped), or none (kept to show windup).
+    anti_windup: Literal["back_calculation", "clamping", "none"] = "back_calculation"
+    position_antiwindup_time_constant_s: PositiveFloat = 2.8  # sqrt(Ti Td) = 2.77 s
+    attitude_antiwindup_time_constant_s: PositiveFloat = 0.8  # sqrt(Ti Td) = 0.83 s
+
+
+class GmpcWeights(_Strict):
+    """Stage and terminal weights of the OCP (8), Propositions 1-2 (defaults: docs/gmpc.md)."""
+
+    q_attitude: NonNegFloat = 4.0  # on tr(I - R_e) (stage)
+    q11: NonNegFloat = 2.0  # N_r: |e_R|^2
+    q12: NonNegFloat = 0.5  # N_r: |w0 - w_d|^2, w_d of (9)
+    r1: NonNegFloat = 0.05  # N_r: |tau0|^2 (1/(N m)^2)
+    q21: NonNegFloat = 4.0  # N_t: |p_e|^2
+    q22: NonNegFloat = 1.0  # N_t: |v0 - v_d|^2, v_d of (13)
+    r21: NonNegFloat = 0.002  # N_t: |F0 + m_t R0^T g e3|^2 (1/N^2)
+    force_rate: NonNegFloat = 0.05  # on |F - F_previous step|^2 at stage 0 (1/N^2)
+    h11: PositiveFloat = 1.0  # V_r: weight of |w0 - w_d|^2
+    h21: PositiveFloat = 1.0  # V_t: weight of |p_e|^2
+    h22: PositiveFloat = 1.0  # V_t: weight of |v0 - v_d|^2
+
+
+class GmpcConfig(_Strict):
+    """The geometric MPC `gmpc` (docs/gmpc.md): horizon, weights, softening, budget."""
+
+    horizon_steps: Annotated[int, Field(ge=2, le=200)] = 20
+    step_s: PositiveFloat = 0.05
+    weights: GmpcWeights = GmpcWeights()
+    # Exact penalties of the softened constraints, per unit of normalised violation:
+    # state constraints (speed, tilt, obstacles) and the terminal sets.
+    state_slack_weight: PositiveFloat = 1.0e4
+    terminal_slack_weight: PositiveFloat = 1.0e2
+    # Margins the plan keeps inside the limits (the sub-UAVs lag the command):
+    speed_margin_mps: NonNegFloat = 0.12  # the MPC plans with v_max minus this
+    force_margin: Annotated[float, Field(ge=0.0, lt=1.0)] = 0.05  # fraction of F_m,h, F_m,z
+    obstacle_margin_m: NonNegFloat = 0.3  # keep-out beyond each obstacle's radius
+    # Per-solve time budget; None = the control period 1 / rate_hz.
+    time_budget_s: PositiveFloat | None = None
+    # SQP iterations: to convergence on the first step, then one per step (RTI).
+    first_step_sqp_iterations: Annotated[int, Field(ge=1, le=200)] = 50
+    iterations_per_step: Annotated[int, Field(ge=1, le=50)] = 1
+
+
 class ControllerConfig(_Strict):
-    kind: Literal["geometric"] = "geometric"
+    kind: Literal["gmpc", "geometric", "pid"] = "geometric"
     rate_hz: PositiveFloat = 50.0  # outer loop (paper: MPC 50-100 Hz)
     geometric: GeometricGains = GeometricGains()
+    pid: PidGains = PidGains()
+    gmpc: GmpcConfig = GmpcConfig()
 
 
 class SubUavControl(_Strict):
@@ -157,6 +259,86 @@ class SimulationConfig(_Strict):
     # Cone-limit contact: torsional spring-damper acting between sub-UAV and MP.
     joint_limit_stiffness_nm_per_rad: PositiveFloat = 50.0
     joint_limit_damping_nms_per_rad: NonNegFloat = 0.5
+    # Actuator gain of the plant: each sub-UAV produces thrust_gain x its command (then
+    # saturates). 1.0 = exact; campaigns vary it as a controller/plant mismatch.
+    thrust_gain: PositiveFloat = 1.0
+
+
+
+class BusFaults(_Strict):
+    """Faults injected on the in-loop Swarmlink bus (docs/swarmlink.md, "Faults")."""
+
+    # every node loses each frame it receives independently with this probability
+    rx_loss_probability: Annotated[float, Field(ge=0.0, lt=1.0)] = 0.0
+    # bursts (Gilbert-Elliott, per receiver): enter the bad state (all frames lost) with
+    # this probability per frame, leave it with burst_exit_probability (mean 1/p frames)
+    burst_enter_probability: Annotated[float, Field(ge=0.0, le=1.0)] = 0.0
+    burst_exit_probability: Annotated[float, Field(gt=0.0, le=1.0)] = 0.25
+    # bit errors on the wire: error frames and retransmissions (fault confinement)
+    bit_error_rate: Annotated[float, Field(ge=0.0, lt=1e-2)] = 0.0
+    # payload corruption that passes the CAN CRC (caught by plausibility checks or MAC)
+    rx_corrupt_probability: Annotated[float, Field(ge=0.0, le=1.0)] = 0.0
+    silent_sub_uav: Annotated[int, Field(ge=1)] | None = None  # sub-UAV number from 1
+    silent_from_s: NonNegFloat = 0.0
+    master_silent_from_s: NonNegFloat | None = None
+    # a transceiver fault: every transmission of this node fails during the window
+    # (error frames -> TEC -> bus-off), "master" or a sub-UAV number from 1
+    bus_off_node: Literal["master"] | Annotated[int, Field(ge=1)] | None = None
+    bus_off_at_s: NonNegFloat = 0.0
+    bus_off_fault_s: NonNegFloat = 0.02
+    bus_off_restart_s: NonNegFloat = 0.01  # like SocketCAN restart-ms
+
+
+class BusAuth(_Strict):
+    """Per-frame MAC with a freshness counter (AUTOSAR SecOC style; CAN FD only)."""
+
+    enabled: bool = False
+    algorithm: Literal["aes-cmac", "hmac-sha256"] = "aes-cmac"
+    mac_bytes: Annotated[int, Field(ge=4, le=16)] = 8  # truncated MAC
+    # provisioning secret the per-node keys are derived from (HKDF); simulation default
+    secret_hex: Annotated[str, Field(pattern=r"^([0-9a-fA-F]{2}){16,64}$")] = "00" * 16
+
+
+class BusConfig(_Strict):
+    """The Swarmlink CAN bus between the platform computer and the sub-UAVs.
+
+    Absent (``bus = None``): an ideal link, setpoints applied exactly and at once.
+    """
+
+    kind: Literal["classic", "fd"] = "classic"
+    nominal_bitrate_bps: Literal[125_000, 250_000, 500_000, 1_000_000] = 1_000_000
+    data_bitrate_bps: Literal[2_000_000, 4_000_000, 5_000_000, 8_000_000] = 4_000_000  # FD
+    setpoint_rate_hz: PositiveFloat = 50.0  # setpoint groups (new or repeated allocation)
+    telemetry_rate_hz: PositiveFloat = 50.0  # each sub-UAV
+    heartbeat_rate_hz: PositiveFloat = 10.0  # every node
+    node_timeout_s: PositiveFloat = 0.1  # master: silent sub-UAV -> failed
+    master_timeout_s: PositiveFloat = 0.1  # sub-UAV: silent master -> failsafe
+    resend_margin_s: PositiveFloat = 0.006  # master: lagging sub-UAV -> re-send
+    failsafe_thrust_fraction: Annotated[float, Field(ge=0.0, le=1.5)] = 0.95  # of hover share
+    exclude_failed: bool = True  # drop failed sub-UAVs from the allocation if rank allows
+    faults: BusFaults = BusFaults()
+    auth: BusAuth = BusAuth()
+
+    @model_validator(mode="after")
+    def _consistent(self) -> BusConfig:
+        if self.auth.enabled and self.kind != "fd":
+            raise cross_field_error(
+                "auth.enabled", "kind = 'fd' (a MAC does not fit in 8-byte frames)", True
+            )
+        # a timeout must span more than two periods of the frames that reset it
+        if self.master_timeout_s <= 2.0 / self.setpoint_rate_hz:
+            raise cross_field_error(
+                "master_timeout_s",
+                f"more than two setpoint periods (> {2.0 / self.setpoint_rate_hz:g} s)",
+                self.master_timeout_s,
+            )
+        if self.node_timeout_s <= 2.0 / self.telemetry_rate_hz:
+            raise cross_field_error(
+                "node_timeout_s",
+                f"more than two telemetry periods (> {2.0 / self.telemetry_rate_hz:g} s)",
+                self.node_timeout_s,
+            )
+        return self
 
 
 class Scenario(_Strict):
@@ -173,6 +355,7 @@ class Scenario(_Strict):
     controller: ControllerConfig = ControllerConfig()
     sub_uav_control: SubUavControl = SubUavControl()
     simulation: SimulationConfig = SimulationConfig()
+    bus: BusConfig | None = None  # None: ideal link (docs/swarmlink.md)
 
     @model_validator(mode="after")
     def _target_within_tilt(self) -> Scenario:
@@ -187,4 +370,18 @@ class Scenario(_Strict):
                 f"{self.limits.tilt_max_deg}",
                 f"{list(rv)} (tilt {tilt_deg:.2f} deg)",
             )
+        return self
+
+    @model_validator(mode="after")
+    def _bus_fits(self) -> Scenario:
+        if self.bus is None:
+            return self
+        n = len(self.sub_uav)
+        if n > 32:
+            raise cross_field_error("bus", "at most 32 sub-UAVs (5 address bits)", f"{n}")
+        f = self.bus.faults
+        for name in ("silent_sub_uav", "bus_off_node"):
+            v = getattr(f, name)
+            if isinstance(v, int) and v > n:
+                raise cross_field_error(f"bus.faults.{name}", f"a sub-UAV number 1..{n}", v)
         return self

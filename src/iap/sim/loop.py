@@ -31,6 +31,7 @@ from iap.errors import ScenarioError
 from iap.model.platform import PlatformModel
 from iap.model.wrench_set import WrenchBounds
 from iap.scenario.schema import Scenario
+from iap.sim.reference import ReferenceTrajectory
 from iap.sim.trajectory_log import TrajectoryLog
 from iap.so3 import matrix_from_rotvec, quat_wxyz_from_matrix
 
@@ -57,6 +58,7 @@ class SimResult:
     wall_time_s: float
     simulated_s: float
     controller_stats: dict | None = None
+    bus: dict | None = None  # Swarmlink statistics with a [bus] table (iap.bus.link)
 
 
 def steps_per_period(rate_hz: float, dt_s: float, field_name: str) -> int:
@@ -74,7 +76,10 @@ def steps_per_period(rate_hz: float, dt_s: float, field_name: str) -> int:
 class Simulation:
     """Everything one run needs, built from a scenario (readable top to bottom)."""
 
-    def __init__(self, scenario: Scenario):
+    def __init__(self, scenario: Scenario, controller_scenario: Scenario | None = None):
+        """``controller_scenario``: what the controller side (outer controller, allocation,
+        sub-UAV attitude loops) believes, for a model mismatch; the plant, metrics and
+        bounds of the summary keep ``scenario``. Default: the same scenario."""
         self.scenario = sc = scenario
         self.model = PlatformModel.from_scenario(sc)
         self.bounds = WrenchBounds.from_limits(
@@ -85,10 +90,16 @@ class Simulation:
             sc.simulation.joint_limit_stiffness_nm_per_rad,
             sc.simulation.joint_limit_damping_nms_per_rad,
         )
-        self.controller = make_controller(sc.controller.kind, sc, self.model, self.bounds)
-        self.allocator = MinNormAllocator(self.model)
+        csc, c_model, c_bounds = sc, self.model, self.bounds
+        if controller_scenario is not None:
+            csc, c_model = controller_scenario, PlatformModel.from_scenario(controller_scenario)
+            c_bounds = WrenchBounds.from_limits(
+                csc.limits, c_model.mass_total_kg, c_model.gravity_mps2
+            )
+        self.controller = make_controller(csc.controller.kind, csc, c_model, c_bounds)
+        self.allocator = MinNormAllocator(c_model)
         self.attitude = SubUavAttitudeController(
-            self.model.sub_inertia_kgm2,
+            c_model.sub_inertia_kgm2,
             self.model.sub_torque_max_nm,
             sc.sub_uav_control.natural_frequency_radps,
             sc.sub_uav_control.damping_ratio,
@@ -102,14 +113,22 @@ class Simulation:
         # time (the disturbance is held over a chunk, the inner period by default).
         self.chunk = math.gcd(self.outer_every, self.inner_every)
         self.disturbance = DisturbanceModel(sc.disturbance, sc.duration_s, sc.simulation.seed)
-        self.R_target = matrix_from_rotvec(sc.target.attitude_rotvec_rad)
-        self.p_target_mp = np.array(sc.target.position_m, dtype=float)
+        self.link = None  # None: ideal link; else setpoints go over Swarmlink (iap.bus)
+        if sc.bus is not None:
+            from iap.bus.link import BusLink
+
+            self.link = BusLink(sc.bus, c_model, self.chunk * self.dt, sc.simulation.seed)
+            self.allocator = self.link.allocator  # can exclude failed sub-UAVs
+        self.target = ReferenceTrajectory(sc, self.model.com_in_mp_m)
 
     def reference(self, t_s: float) -> Reference:
-        """Target of the system's COM: the MP-centre target moved by R_d w_c."""
-        return Reference(
-            p_m=self.p_target_mp + self.R_target @ self.model.com_in_mp_m, R=self.R_target
-        )
+        """Target of the system's COM at t_s: the MP-centre target moved by R_d w_c,
+        with derivatives when the target is a trajectory."""
+        return self.target.at(t_s)
+
+    def _mp_target(self, ref: Reference) -> tuple[np.ndarray, np.ndarray]:
+        """(position, quaternion wxyz) of the MP centre that the reference ``ref`` means."""
+        return ref.p_m - ref.R @ self.model.com_in_mp_m, quat_wxyz_from_matrix(ref.R)
 
     def initial_state(self):
         """The scenario's [initial] state, sub-UAVs trimmed to the hover wrench.
@@ -131,15 +150,22 @@ class Simulation:
         )
 
     def run(
-        self, csv_path: Path | None = None, progress: Callable[[float], None] | None = None
+        self,
+        csv_path: Path | None = None,
+        progress: Callable[[float], None] | None = None,
+        on_setpoints: Callable[[float, np.ndarray, np.ndarray], None] | None = None,
+        target_source=None,
     ) -> SimResult:
+        """``on_setpoints(t, R_cmd, thrust_cmd)``: called every outer step with the
+        sub-UAVs' commands (iap.px4 mirrors them to PX4s); ``target_source``: an object
+        with ``reference(t, ref) -> Reference`` that may replace the reference (a ground
+        station, iap.px4.gcs). Both default to None: the run is unchanged."""
         sc, plant, n = self.scenario, self.plant, self.model.n
         log = TrajectoryLog(n, csv_path)
         counters = RunCounters()
         self.controller.reset()
         state = self.initial_state()
         n_steps = int(round(sc.duration_s / self.dt))
-        q_target = quat_wxyz_from_matrix(self.R_target)
         lim = sc.simulation
         thrust_cmd = plant.unpack(state.x)[4].copy()
         R_cmd = state.R[1:].copy()
@@ -159,7 +185,11 @@ class Simulation:
                     if not (np.all(np.isfinite(state.x)) and np.all(np.isfinite(state.R))):
                         counters.diverged_reason = f"non-finite state at t = {t:.3f} s"
                         break
-                    pos_err = float(np.linalg.norm(p_mp - self.p_target_mp))
+                    ref = self.reference(t)
+                    if target_source is not None:
+                        ref = target_source.reference(t, ref)
+                    target_mp = self._mp_target(ref)
+                    pos_err = float(np.linalg.norm(p_mp - target_mp[0]))
                     speed = float(np.linalg.norm(v_mp))
                     if (
                         pos_err > lim.divergence_position_error_m
@@ -177,22 +207,28 @@ class Simulation:
                         state.R[0].copy(),
                         state.x[6:9].copy(),
                     )
-                    out = self.controller.compute(ps, self.reference(t))
+                    out = self.controller.compute(ps, ref)
                     alloc = self.allocator.allocate(out.u0_body, state.R[0])
                     thrust_cmd, R_cmd = alloc.thrust_n, alloc.attitude_cmd
+                    if on_setpoints is not None:
+                        on_setpoints(t, R_cmd, thrust_cmd)
                     counters.outer_steps += 1
                     counters.alloc_outside_cone_steps += int(alloc.outside_cone.any())
                     counters.alloc_outside_thrust_steps += int(alloc.outside_thrust_range.any())
-                    log.append(self._row(t, state, p_mp, v_mp, out, R_cmd, disturbance, q_target))
+                    log.append(self._row(t, state, p_mp, v_mp, out, R_cmd, disturbance, target_mp))
                     if progress:
                         progress(t)
                 if steps == 0:
                     break
+                thrust_sub, R_sub = thrust_cmd, R_cmd  # what the sub-UAVs apply
+                if self.link is not None:
+                    meas = self.link.measure(plant, state, thrust_cmd)
+                    thrust_sub, R_sub = self.link.step(t, thrust_cmd, R_cmd, meas)
                 if k % self.inner_every == 0:
                     _, _, _, w_sub, _ = plant.unpack(state.x)
-                    sub_torque = self.attitude.torque(state.R[1:], w_sub, R_cmd)
+                    sub_torque = self.attitude.torque(state.R[1:], w_sub, R_sub)
                 disturbance = self.disturbance.step(t, steps * self.dt)
-                inputs = PlantInputs(thrust_cmd, sub_torque, disturbance)
+                inputs = PlantInputs(thrust_sub * lim.thrust_gain, sub_torque, disturbance)
                 state = plant.advance(state, inputs, self.dt, steps)
         except Exception as exc:  # a run that raises still keeps its log
             counters.error = f"{type(exc).__name__}: {exc}"
@@ -209,9 +245,10 @@ class Simulation:
             wall_time_s=time.perf_counter() - wall0,
             simulated_s=k * self.dt,
             controller_stats=self.controller.stats(),
+            bus=None if self.link is None else self.link.finish(k * self.dt),
         )
 
-    def _row(self, t, state, p_mp, v_mp, out, R_cmd, disturbance, q_target) -> np.ndarray:
+    def _row(self, t, state, p_mp, v_mp, out, R_cmd, disturbance, target_mp) -> np.ndarray:
         o = self.plant.outputs(state)
         R0 = state.R[0]
         T = self.plant.unpack(state.x)[4]
@@ -233,8 +270,8 @@ class Simulation:
         excess_unclipped = self.bounds.excess(out.u0_unclipped_body, R0).max()
         parts += [
             disturbance,
-            self.p_target_mp,
-            q_target,
+            target_mp[0],
+            target_mp[1],
             self.bounds.excess(out.u0_body, R0),
             [excess_unclipped, np.linalg.norm(o.contact_torque_mp_nm, axis=1).sum()],
         ]

@@ -21,15 +21,23 @@ def run_to_dir(
     *,
     progress: Callable[[float], None] | None = None,
     plots: bool = True,
+    controller_scenario: Scenario | None = None,
 ) -> dict:
-    """Simulate ``scenario``, write everything into ``out_dir``, return the summary."""
+    """Simulate ``scenario``, write everything into ``out_dir``, return the summary.
+
+    ``controller_scenario``: the model the controller side believes (model mismatch,
+    see :class:`iap.sim.loop.Simulation`); written as controller_scenario.json.
+    """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    sim = Simulation(scenario)
+    sim = Simulation(scenario, controller_scenario)
     result = sim.run(csv_path=out_dir / "trajectory.csv", progress=progress)
     summary = summarize(result, sim.model, sim.bounds)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     (out_dir / "scenario.json").write_text(scenario.model_dump_json(indent=2) + "\n")
+    if controller_scenario is not None:
+        text = controller_scenario.model_dump_json(indent=2) + "\n"
+        (out_dir / "controller_scenario.json").write_text(text)
     if plots and len(result.trajectory["t_s"]) > 1:
         write_figures_and_report(scenario, result.trajectory, summary, out_dir)
     return summary

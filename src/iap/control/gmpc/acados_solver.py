@@ -1,0 +1,270 @@
+"""One channel's OCP as a code-generated acados solver (SQP-RTI, HPIPM), cached.
+
+Generated C code depends only on the problem's *shape* (channel, horizon, number of
+obstacles, frame of U); every number (masses, bounds, weights, references, step) is
+a runtime parameter. So a shape is generated and compiled once, into
+``$IAP_CACHE_DIR`` (default ``~/.cache/iap``)``/acados/<shape-hash>``, under a file
+lock (parallel test workers and Dask workers share the cache), and loaded from there
+afterwards. The hash covers the source of this module and of ``problem.py``, so any
+change to the formulation rebuilds.
+
+The hot path (``set_*``, ``solve``, ``get_*``) calls acados' C interface through
+ctypes functions bound once: the stock Python setters re-bind on every call (~10 us
+each), which would cost more than the solve itself.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import hashlib
+import io
+import json
+import os
+import time
+from ctypes import POINTER, c_char_p, c_double, c_int, c_void_p
+from pathlib import Path
+
+import numpy as np
+
+from iap.control.gmpc import problem as problem_module
+from iap.control.gmpc.acados_env import acados_template
+from iap.control.gmpc.problem import ChannelOcp
+
+_BIG = 1e9
+# Lower bounds of the (normalised, one-sided) nonlinear constraints: finite and modest,
+# since huge inactive bounds slow HPIPM's interior point down to its iteration limit.
+H_LOWER = -1e3
+
+
+def cache_root() -> Path:
+    base = os.environ.get("IAP_CACHE_DIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME", os.path.expanduser("~/.cache")), "iap"
+    )
+    return Path(base) / "acados"
+
+
+def shape_key(ch: ChannelOcp, horizon: int, tag: str) -> str:
+    src = Path(problem_module.__file__).read_bytes() + Path(__file__).read_bytes()
+    h = hashlib.sha256(src + f"{ch.name}|{horizon}|{tag}|{ch.layout.blocks}".encode())
+    return f"iap_{ch.name}_{h.hexdigest()[:12]}"
+
+
+def _acados_ocp(ch: ChannelOcp, horizon: int, name: str, export_dir: Path):
+    at = acados_template()
+    ocp = at.AcadosOcp()
+    model = at.AcadosModel()
+    model.name = name
+    model.x, model.u, model.p = ch.x, ch.u, ch.p
+    model.disc_dyn_expr = ch.x_next
+    model.cost_y_expr = ch.y
+    model.cost_y_expr_e = ch.y_e
+    if ch.h.shape[0]:
+        model.con_h_expr = ch.h
+    model.con_h_expr_e = ch.h_e
+    ocp.model = model
+    nx, nu = ch.x.shape[0], ch.u.shape[0]
+    ny, ny_e = ch.y.shape[0], ch.y_e.shape[0]
+    nh, nh_e = ch.h.shape[0], ch.h_e.shape[0]
+    ocp.dims.N = horizon
+    ocp.parameter_values = np.zeros(ch.p.shape[0])
+    ocp.cost.cost_type = "NONLINEAR_LS"
+    ocp.cost.cost_type_e = "NONLINEAR_LS"
+    ocp.cost.W = np.eye(ny)
+    ocp.cost.W_e = np.eye(ny_e)
+    ocp.cost.yref = np.zeros(ny)
+    ocp.cost.yref_e = np.zeros(ny_e)
+    c = ocp.constraints
+    c.x0 = np.zeros(nx)
+    c.idxbu = np.arange(nu)
+    c.lbu, c.ubu = -1e3 * np.ones(nu), 1e3 * np.ones(nu)
+    if nh:
+        c.lh, c.uh = H_LOWER * np.ones(nh), np.ones(nh)
+    c.lh_e, c.uh_e = H_LOWER * np.ones(nh_e), np.ones(nh_e)
+    ns = len(ch.h_soft) + ch.ng_soft
+    if ch.h_soft:
+        c.idxsh = np.array(ch.h_soft)
+    if ch.ng:  # numbers set at run time (the controller's polytopes)
+        c.C, c.D = np.zeros((ch.ng, nx)), np.zeros((ch.ng, nu))
+        c.lg, c.ug = H_LOWER * np.ones(ch.ng), -H_LOWER * np.ones(ch.ng)
+        if ch.ng_soft:
+            c.idxsg = np.arange(ch.ng_soft)
+    if ch.ng_e:
+        c.C_e = np.zeros((ch.ng_e, nx))
+        c.lg_e, c.ug_e = H_LOWER * np.ones(ch.ng_e), -H_LOWER * np.ones(ch.ng_e)
+        c.idxsg_e = np.arange(ch.ng_e)
+    if ch.bx_idx:
+        c.idxbx = np.array(ch.bx_idx)
+        c.lbx, c.ubx = -2 * np.ones(len(ch.bx_idx)), 2 * np.ones(len(ch.bx_idx))
+        c.idxsbx = np.arange(len(ch.bx_idx))
+        c.idxbx_e = np.array(ch.bx_idx)
+        c.lbx_e, c.ubx_e = c.lbx.copy(), c.ubx.copy()
+        c.idxsbx_e = np.arange(len(ch.bx_idx))
+        ns += len(ch.bx_idx)
+    ns_e = len(ch.bx_idx) + ch.ng_e + len(ch.h_e_soft)
+    if ch.h_e_soft:
+        c.idxsh_e = np.array(ch.h_e_soft)
+    if ns:
+        ocp.cost.zl = ocp.cost.zu = np.ones(ns)
+        ocp.cost.Zl = ocp.cost.Zu = np.ones(ns)
+    if ns_e:
+        ocp.cost.zl_e = ocp.cost.zu_e = np.ones(ns_e)
+        ocp.cost.Zl_e = ocp.cost.Zu_e = np.ones(ns_e)
+    o = ocp.solver_options
+    o.tf = float(horizon)  # unit time steps: dt lives in the dynamics and in W
+    o.integrator_type = "DISCRETE"
+    # Gauss-Newton: exact here for the cost (its residuals are linear in (x, u)); the
+    # round bounds are polytopes (linear), so the QP sees every constraint exactly.
+    o.hessian_approx = "GAUSS_NEWTON"
+    o.nlp_solver_type = "SQP_RTI"
+    o.qp_solver = "PARTIAL_CONDENSING_HPIPM"
+    o.qp_solver_cond_N = horizon
+    o.qp_solver_iter_max = 50
+    o.qp_solver_warm_start = 1
+    o.hpipm_mode = "SPEED"
+    o.print_level = 0
+    o.ext_fun_compile_flags = "-O2"
+    ocp.code_export_directory = str(export_dir / "c_generated_code")
+    return ocp
+
+
+class AcadosChannelSolver:
+    """A loaded solver for one channel with a fast ctypes hot path."""
+
+    def __init__(self, ch: ChannelOcp, horizon: int, tag: str):
+        self.ch, self.N = ch, horizon
+        self.nx, self.nu = ch.x.shape[0], ch.u.shape[0]
+        self.name = shape_key(ch, horizon, tag)
+        root = cache_root()
+        root.mkdir(parents=True, exist_ok=True)
+        export = root / self.name
+        json_file = export / "acados_ocp.json"
+        ocp = None
+        self.build_time_s = 0.0
+        self.built_now = False
+        with open(root / f"{self.name}.lock", "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            done = export / "BUILT"
+            at = acados_template()
+            sink = io.StringIO()
+            if not done.exists():
+                t0 = time.perf_counter()
+                export.mkdir(parents=True, exist_ok=True)
+                ocp = _acados_ocp(ch, horizon, self.name, export)
+                with contextlib.redirect_stdout(sink), _quiet_fds():
+                    solver = at.AcadosOcpSolver(ocp, json_file=str(json_file), verbose=False)
+                self.build_time_s = time.perf_counter() - t0
+                self.built_now = True
+                done.write_text(json.dumps({"build_time_s": self.build_time_s}))
+            else:
+                ocp = _acados_ocp(ch, horizon, self.name, export)
+                with contextlib.redirect_stdout(sink):
+                    solver = at.AcadosOcpSolver(
+                        ocp, json_file=str(json_file), build=False, generate=False, verbose=False
+                    )
+                self.build_time_s = json.loads(done.read_text())["build_time_s"]
+        self._solver = solver  # keeps the library and capsule alive
+        self._bind(solver)
+
+    # ---- fast C bindings -------------------------------------------------------------
+    def _bind(self, s) -> None:
+        lib = s.shared_lib
+        self._config, self._dims = s.nlp_config, s.nlp_dims
+        self._out, self._in, self._capsule = s.nlp_out, s.nlp_in, s.capsule
+        self._out_set = lib.ocp_nlp_out_set
+        self._out_set.argtypes = [c_void_p, c_void_p, c_void_p, c_int, c_char_p, c_void_p]
+        self._out_get = lib.ocp_nlp_out_get
+        self._out_get.argtypes = [c_void_p, c_void_p, c_void_p, c_int, c_char_p, c_void_p]
+        self._con_set = lib.ocp_nlp_constraints_model_set
+        self._con_set.argtypes = [c_void_p, c_void_p, c_void_p, c_int, c_char_p, c_void_p]
+        self._cost_set = lib.ocp_nlp_cost_model_set
+        self._cost_set.argtypes = [c_void_p, c_void_p, c_void_p, c_int, c_char_p, c_void_p]
+        self._params = getattr(lib, f"{self.name}_acados_update_params")
+        self._params.argtypes = [c_void_p, c_int, POINTER(c_double), c_int]
+        self._solve = getattr(lib, f"{self.name}_acados_solve")
+        self._solve.argtypes = [c_void_p]
+        self._solve.restype = c_int
+        self._s = s
+
+    @staticmethod
+    def _ptr(a: np.ndarray):
+        return a.ctypes.data_as(c_void_p)
+
+    def set_params(self, stage: int, p: np.ndarray) -> None:
+        p = np.ascontiguousarray(p, dtype=float)
+        self._params(self._capsule, stage, p.ctypes.data_as(POINTER(c_double)), p.size)
+
+    def set_x0(self, x0: np.ndarray) -> None:
+        x0 = np.ascontiguousarray(x0, dtype=float)
+        self._con_set(self._config, self._dims, self._in, 0, b"lbx", self._ptr(x0))
+        self._con_set(self._config, self._dims, self._in, 0, b"ubx", self._ptr(x0))
+
+    def set_constraint(self, stage: int, field: str, value: np.ndarray) -> None:
+        v = np.ascontiguousarray(value, dtype=float)
+        self._con_set(self._config, self._dims, self._in, stage, field.encode(), self._ptr(v))
+
+    def set_matrix(self, stage: int, field: str, value: np.ndarray) -> None:
+        """A constraint matrix (C, D), passed column-major as acados expects."""
+        v = np.asfortranarray(value, dtype=float)
+        self._con_set(self._config, self._dims, self._in, stage, field.encode(), self._ptr(v))
+
+    def set_cost(self, stage: int, field: str, value: np.ndarray) -> None:
+        """Cost data; matrices (W) are passed column-major as acados expects."""
+        v = np.asfortranarray(value, dtype=float)
+        self._cost_set(self._config, self._dims, self._in, stage, field.encode(), self._ptr(v))
+
+    def set_iterate(self, X: np.ndarray, U: np.ndarray) -> None:
+        """Initial guess: X (N+1, nx), U (N, nu)."""
+        X = np.ascontiguousarray(X, dtype=float)
+        U = np.ascontiguousarray(U, dtype=float)
+        for i in range(self.N + 1):
+            self._out_set(self._config, self._dims, self._out, i, b"x", self._ptr(X[i]))
+        for i in range(self.N):
+            self._out_set(self._config, self._dims, self._out, i, b"u", self._ptr(U[i]))
+
+    def solve(self) -> int:
+        return int(self._solve(self._capsule))
+
+    def get_iterate(self) -> tuple[np.ndarray, np.ndarray]:
+        X = np.empty((self.N + 1, self.nx))
+        U = np.empty((self.N, self.nu))
+        for i in range(self.N + 1):
+            self._out_get(self._config, self._dims, self._out, i, b"x", self._ptr(X[i]))
+        for i in range(self.N):
+            self._out_get(self._config, self._dims, self._out, i, b"u", self._ptr(U[i]))
+        return X, U
+
+    def get_u0(self) -> np.ndarray:
+        u = np.empty(self.nu)
+        self._out_get(self._config, self._dims, self._out, 0, b"u", self._ptr(u))
+        return u
+
+    def terminal_slack(self) -> np.ndarray:
+        """Upper slacks of the terminal soft constraints (0 where they hold exactly),
+        ordered as acados orders them: state bounds, linear, nonlinear."""
+        ns_e = len(self.ch.bx_idx) + self.ch.ng_e + len(self.ch.h_e_soft)
+        su = np.empty(ns_e)
+        self._out_get(self._config, self._dims, self._out, self.N, b"su", self._ptr(su))
+        return su
+
+    def stat(self, field: str) -> float:
+        return float(np.ravel(self._s.get_stats(field))[0])
+
+    def cost(self) -> float:
+        return float(self._s.get_cost())
+
+
+@contextlib.contextmanager
+def _quiet_fds():
+    """Silence the compiler's output on the real stdout/stderr during a build."""
+    saved = [os.dup(1), os.dup(2)]
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        os.dup2(devnull, 2)
+        yield
+    finally:
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in (*saved, devnull):
+            os.close(fd)

@@ -1,0 +1,452 @@
+"""The `gmpc` outer controller: the geometric MPC (8) solved in real time.
+
+Each outer step:
+1. the horizon's reference is sampled from the scenario's trajectory at
+   t + i dt (a ground station's override is held constant over the horizon);
+2. the warm start is the previous solution shifted by the time that passed (linear
+   interpolation between nodes: the control period need not be a multiple of dt);
+3. the rotational OCP is solved, then the translational one (with the planned
+   attitude as a parameter when U is read in the body frame), each by SQP-RTI
+   (one Gauss-Newton SQP iteration, HPIPM) -- to convergence on the first step;
+4. safety: a solve that fails, returns NaN or exceeds its time budget is replaced by
+   the previous solution's input at this time (shifted), else by the terminal laws
+   (10), (14); either way the output is projected into U. Fallbacks are counted.
+Feasibility from any initial error comes from softening: every state and terminal
+constraint has an exact (L1) penalty, so the OCP always has a solution, and it equals
+the hard-constrained one whenever that exists. Each step logs whether the terminal
+constraints held exactly (their slacks are zero).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from iap.control.base import ControlOutput, OuterController, PlatformState, Reference
+from iap.control.geometric import attitude_terminal_law, position_terminal_law
+from iap.control.gmpc.acados_solver import H_LOWER, AcadosChannelSolver
+from iap.control.gmpc.polytope import ball_polytope, disc_polygon
+from iap.control.gmpc.problem import (
+    N_FORCE_SIDES,
+    N_SPEED_FACETS,
+    N_TORQUE_FACETS,
+    rotational_ocp,
+    rotational_weights,
+    translational_ocp,
+    translational_weights,
+)
+from iap.control.gmpc.terminal import rotational_terminal_set, translational_terminal_set
+from iap.model.platform import PlatformModel
+from iap.model.wrench_set import WrenchBounds
+from iap.sim.reference import ReferenceTrajectory
+from iap.so3 import E3, tilt_rad
+
+SLACK_TOL = 1e-6  # a terminal slack below this counts as "held exactly"
+FALLBACK_NONE, FALLBACK_SHIFTED, FALLBACK_TERMINAL_LAW = 0, 1, 2
+ALIGN_TOLERANCE_DEG = 3.0  # re-align the polytopes when the travel direction turns more
+
+
+def _interp_rows(A: np.ndarray, s: float) -> np.ndarray:
+    """Rows of A sampled at fractional indices i + s (clamped to the last row)."""
+    idx = np.arange(A.shape[0]) + s
+    lo = np.clip(np.floor(idx).astype(int), 0, A.shape[0] - 1)
+    hi = np.clip(lo + 1, 0, A.shape[0] - 1)
+    f = (idx - np.floor(idx))[:, None]
+    out = (1 - f) * A[lo] + f * A[hi]
+    out[idx >= A.shape[0] - 1] = A[-1]
+    return out
+
+
+class GmpcController(OuterController):
+    kind = "gmpc"
+
+    def __init__(self, model: PlatformModel, bounds: WrenchBounds, scenario):
+        self.model, self.bounds, self.scenario = model, bounds, scenario
+        cfg = self.cfg = scenario.controller.gmpc
+        self.gains = scenario.controller.geometric
+        lim = scenario.limits
+        self.N, self.dt = cfg.horizon_steps, cfg.step_s
+        self.period_s = 1.0 / scenario.controller.rate_hz
+        self.budget_s = cfg.time_budget_s or self.period_s
+        self.m = model.mass_total_kg
+        self.g = model.gravity_mps2
+        self.M = model.inertia_total_kgm2
+        self.reference = ReferenceTrajectory(scenario, model.com_in_mp_m)
+        self.frame = lim.force_frame
+        # The plan keeps margins inside the limits: the sub-UAVs lag the command, so the
+        # applied force and the real speed overshoot the plan a little.
+        self.v_plan = max(lim.speed_max_mps - cfg.speed_margin_mps, 1e-3)
+        self.F_h_plan = lim.force_horizontal_max_n * (1 - cfg.force_margin)
+        self.F_z_plan = lim.force_vertical_max_n * (1 - cfg.force_margin)
+        self._F_prev = -self.m * self.g * E3
+        self.obstacles = [
+            (
+                np.array(o.center_m),
+                o.radius_m + cfg.obstacle_margin_m + np.linalg.norm(model.com_in_mp_m),
+            )
+            for o in scenario.obstacle
+        ]
+        self.rot_ocp = rotational_ocp()
+        self.trans_ocp = translational_ocp(len(self.obstacles), self.frame)
+        self._terminal_sets(scenario)
+        t0 = time.perf_counter()
+        self.rot = AcadosChannelSolver(self.rot_ocp, self.N, "rot")
+        self.trans = AcadosChannelSolver(
+            self.trans_ocp, self.N, f"trans|{self.frame}|{len(self.obstacles)}"
+        )
+        self.setup_time_s = time.perf_counter() - t0
+        self._configure()
+        self.reset()
+
+    # ---- set-up -----------------------------------------------------------------------
+    def _terminal_sets(self, scenario) -> None:
+        lim, g, w = scenario.limits, self.gains, self.cfg.weights
+        refs = self.reference.samples(scenario.duration_s)
+        acc = np.array([r.a_mps2 for r in refs])
+        obstacle_d = tuple(
+            min(float(np.linalg.norm(r.p_m - c)) for r in refs) - rho for c, rho in self.obstacles
+        )
+        self.terminal_t = translational_terminal_set(
+            self.m,
+            self.g,
+            g.k3_per_s,
+            g.k4_per_s,
+            w,
+            self.dt,
+            lim.force_horizontal_max_n,
+            lim.force_vertical_max_n,
+            self.frame,
+            math.radians(lim.tilt_max_deg),
+            self.v_plan,
+            ref_speed_max_mps=max(float(np.linalg.norm(r.v_mps)) for r in refs),
+            ref_accel_h_max=float(np.max(np.hypot(acc[:, 0], acc[:, 1]))),
+            ref_accel_z_max=float(np.max(np.abs(acc[:, 2]))),
+            obstacle_distances_m=obstacle_d,
+        )
+        step = max(1, len(refs) // 20)
+        self.terminal_r = rotational_terminal_set(
+            self.M,
+            g.k1_per_s,
+            g.k2_per_s,
+            w,
+            self.dt,
+            lim.torque_norm_max_nm,
+            math.radians(lim.tilt_max_deg),
+            max(tilt_rad(r.R) for r in refs),
+            ref_rates=[(r.w_radps, r.dw_radps2) for r in refs[::step]],
+            x_next=self.rot_ocp.fn("x_next"),
+        )
+        self.eps_t = max(self.terminal_t.level, 1e-9)
+        self.eps_r = max(self.terminal_r.level, 1e-9)
+
+    def _configure(self) -> None:
+        """Weights, bounds, polytopes and slack penalties (fixed during a run)."""
+        cfg, lim, N, dt = self.cfg, self.scenario.limits, self.N, self.dt
+        W_r, W_r_e = rotational_weights(cfg.weights, dt, self.terminal_r.weight_scale)
+        W_t0, W_t, W_t_e = translational_weights(
+            cfg.weights, dt, self.terminal_t.weight_scale, cfg.weights.force_rate
+        )
+        ws, wt = cfg.state_slack_weight, cfg.terminal_slack_weight
+        tau = lim.torque_norm_max_nm
+        Fh, Fz = self.F_h_plan, self.F_z_plan
+        mg = self.m * self.g
+        n_obs = len(self.obstacles)
+        cos_tilt = math.cos(math.radians(lim.tilt_max_deg))
+        r, t = self.rot._s, self.trans._s
+        tau_normals, tau_bounds = ball_polytope(N_TORQUE_FACETS, tau)
+        if self.frame == "world":
+            lbu_t, ubu_t = np.array([-Fh, -Fh, -mg - Fz]), np.array([Fh, Fh, -mg + Fz])
+        else:
+            big = Fh + Fz + mg
+            lbu_t, ubu_t = -big * np.ones(3), big * np.ones(3)
+        n_h_force = 2 if self.frame == "body" else 0
+        for i in range(N):
+            r.cost_set(i, "W", W_r)
+            t.cost_set(i, "W", W_t0 if i == 0 else W_t)
+            r.constraints_set(i, "lbu", -tau * np.ones(3))
+            r.constraints_set(i, "ubu", tau * np.ones(3))
+            self.rot.set_matrix(i, "D", tau_normals)
+            self.rot.set_constraint(i, "ug", tau_bounds)
+            self.rot.set_constraint(i, "lg", H_LOWER * np.ones(N_TORQUE_FACETS))
+            t.constraints_set(i, "lbu", lbu_t)
+            t.constraints_set(i, "ubu", ubu_t)
+            n_h = self.trans_ocp.h.shape[0]
+            if n_h:
+                t.constraints_set(i, "uh", np.concatenate([np.ones(n_h_force), np.zeros(n_obs)]))
+                t.constraints_set(i, "lh", H_LOWER * np.ones(n_h))
+            for f in ("zl", "zu", "Zl", "Zu"):
+                t.cost_set(i, f, ws * dt * np.ones(N_SPEED_FACETS + n_obs))
+            if i > 0:
+                r.constraints_set(i, "lbx", np.array([cos_tilt]))
+                r.constraints_set(i, "ubx", np.array([2.0]))
+                for f in ("zl", "zu", "Zl", "Zu"):
+                    r.cost_set(i, f, ws * dt * np.ones(1))
+        r.cost_set(N, "W", W_r_e)
+        t.cost_set(N, "W", W_t_e)
+        r.constraints_set(N, "lbx", np.array([cos_tilt]))
+        r.constraints_set(N, "ubx", np.array([2.0]))
+        t.constraints_set(N, "uh", np.concatenate([[1.0], np.zeros(n_obs)]))
+        for f in ("zl", "zu", "Zl", "Zu"):
+            r.cost_set(N, f, np.array([ws, wt]))
+            t.cost_set(
+                N, f, np.concatenate([ws * np.ones(N_SPEED_FACETS), [wt], ws * np.ones(n_obs)])
+            )
+        self._alignment = None
+        self._fixed_rot = dict(
+            M=self.M,
+            M_inv=np.linalg.inv(self.M),
+            dt=dt,
+            k1=self.gains.k1_per_s,
+            h11=cfg.weights.h11,
+            eps_r=self.eps_r,
+        )
+        self._fixed_trans = dict(
+            m=self.m,
+            g=self.g,
+            dt=dt,
+            k3=self.gains.k3_per_s,
+            h21=cfg.weights.h21,
+            h22=cfg.weights.h22,
+            eps_t=self.eps_t,
+        )
+        if self.frame == "body":
+            self._fixed_trans.update(F_h_max=Fh, F_z_max=Fz)
+        for j, (c, rho) in enumerate(self.obstacles):
+            self._fixed_trans[f"obstacle{j}"] = np.concatenate([c, [rho]])
+
+    def _align_polytopes(self, direction: np.ndarray) -> None:
+        """Turn the speed polytope (and the force polygon) so that a vertex, where they
+        reach the full bound, points along ``direction`` (the direction of travel)."""
+        n = float(np.linalg.norm(direction))
+        if n < 0.3:
+            if self._alignment is not None:
+                return
+            direction, n = np.array([1.0, 0.0, 0.0]), 1.0
+        d = direction / n
+        if self._alignment is not None and float(d @ self._alignment) > math.cos(
+            math.radians(ALIGN_TOLERANCE_DEG)
+        ):
+            return
+        self._alignment = d
+        N = self.N
+        v_normals, v_bounds = ball_polytope(N_SPEED_FACETS, self.v_plan, d)
+        C = np.zeros((self.trans_ocp.ng, 6))
+        C[:N_SPEED_FACETS, 3:6] = v_normals
+        D = np.zeros((self.trans_ocp.ng, 3))
+        ug = np.concatenate([v_bounds, np.zeros(self.trans_ocp.ng - N_SPEED_FACETS)])
+        if self.frame == "world":
+            f_normals, f_bounds = disc_polygon(N_FORCE_SIDES, self.F_h_plan, math.atan2(d[1], d[0]))
+            D[N_SPEED_FACETS:, 0:2] = f_normals
+            ug[N_SPEED_FACETS:] = f_bounds
+        lg = H_LOWER * np.ones(self.trans_ocp.ng)
+        ug0 = ug.copy()
+        ug0[:N_SPEED_FACETS] = -H_LOWER  # the measured speed at stage 0 is not a decision
+        for i in range(N):
+            self.trans.set_matrix(i, "C", C)
+            self.trans.set_matrix(i, "D", D)
+            self.trans.set_constraint(i, "lg", lg)
+            self.trans.set_constraint(i, "ug", ug0 if i == 0 else ug)
+        self.trans.set_matrix(N, "C", C[:N_SPEED_FACETS])
+        self.trans.set_constraint(N, "lg", lg[:N_SPEED_FACETS])
+        self.trans.set_constraint(N, "ug", v_bounds)
+
+    # ---- run-time ---------------------------------------------------------------------
+    def reset(self) -> None:
+        self._prev = None  # (t, X_rot, U_rot, X_trans, U_trans)
+        self._last_ref_key = None
+        self._solve_times: list[float] = []
+        self._fallbacks = {FALLBACK_SHIFTED: 0, FALLBACK_TERMINAL_LAW: 0}
+        self._failures = {"status": 0, "nan": 0, "timeout": 0}
+        self._terminal_exact_steps = 0
+        self._first_exact_t: float | None = None
+        self._steps = 0
+        self._F_prev = -self.m * self.g * E3
+
+    def _horizon_refs(self, t: float, ref: Reference) -> list[Reference]:
+        own = self.reference.at(t)
+        overridden = not (
+            np.allclose(own.p_m, ref.p_m, atol=1e-9) and np.allclose(own.R, ref.R, atol=1e-9)
+        )
+        if overridden or self.reference.is_constant:
+            return [ref] * (self.N + 1)
+        return [self.reference.at(t + i * self.dt) for i in range(self.N + 1)]
+
+    def _trans_params(self, r: Reference, R_body: np.ndarray | None = None) -> np.ndarray:
+        extra = {} if R_body is None else {"R_body": R_body}
+        return self.trans_ocp.layout.pack(
+            p_ref=r.p_m,
+            v_ref=r.v_mps,
+            a_ref=r.a_mps2,
+            F_prev=self._F_prev,
+            **extra,
+            **self._fixed_trans,
+        )
+
+    def _set_params(self, t: float, refs: list[Reference], X_rot: np.ndarray | None) -> None:
+        lr = self.rot_ocp.layout
+        body = self.frame == "body"
+        key = (refs[0].p_m.tobytes(), refs[0].R.tobytes(), len(refs))
+        if not body and self.reference.is_constant and key == self._last_ref_key:
+            self.trans.set_params(0, self._trans_params(refs[0]))  # only F_prev changed
+            return
+        for i, r in enumerate(refs):
+            self.rot.set_params(i, lr.pack(R_ref=r.R, w_ref=r.w_radps, **self._fixed_rot))
+            self.trans.set_params(i, self._trans_params(r, X_rot[i, 0:9] if body else None))
+        self._last_ref_key = key
+
+    def _initial_guess(self, x_rot, x_trans, ref: Reference):
+        N = self.N
+        X_rot = np.tile(x_rot, (N + 1, 1))
+        U_rot = np.zeros((N, 3))
+        X_trans = np.tile(x_trans, (N + 1, 1))
+        U_trans = np.tile(-self.m * self.g * E3, (N, 1))
+        return X_rot, U_rot, X_trans, U_trans
+
+    def _terminal_law(self, state: PlatformState, ref: Reference) -> np.ndarray:
+        g = self.gains
+        F0 = position_terminal_law(
+            state.p_m,
+            state.v_mps,
+            state.R,
+            ref,
+            self.m,
+            self.g,
+            g.k3_per_s,
+            g.k4_per_s,
+            self.v_plan,
+        )
+        tau0 = attitude_terminal_law(
+            state.R,
+            state.w_radps,
+            ref.R,
+            self.M,
+            g.k1_per_s,
+            g.k2_per_s,
+            ref.w_radps,
+            ref.dw_radps2,
+        )
+        return np.concatenate([F0, tau0])
+
+    def compute(self, state: PlatformState, ref: Reference) -> ControlOutput:
+        t = state.t_s
+        x_rot = np.concatenate([state.R.ravel(), state.w_radps])
+        x_trans = np.concatenate([state.p_m, state.v_mps])
+        refs = self._horizon_refs(t, ref)
+        first = self._prev is None
+        if first:
+            guess = self._initial_guess(x_rot, x_trans, ref)
+        else:
+            s = (t - self._prev[0]) / self.dt
+            guess = tuple(_interp_rows(A, s) for A in self._prev[1:])
+        t0 = time.perf_counter()
+        self.rot.set_iterate(guess[0], guess[1])
+        self.trans.set_iterate(guess[2], guess[3])
+        self.rot.set_x0(x_rot)
+        self.trans.set_x0(x_trans)
+        self._set_params(t, refs, guess[0])
+        self._align_polytopes(refs[-1].p_m - state.p_m)
+        iters = self.cfg.first_step_sqp_iterations if first else self.cfg.iterations_per_step
+        status_r = self._iterate(self.rot, iters)
+        if self.frame == "body":
+            X_rot_plan, _ = self.rot.get_iterate()
+            self._last_ref_key = None
+            self._set_params(t, refs, X_rot_plan)
+        status_t = self._iterate(self.trans, iters)
+        tau = self.rot.get_u0()
+        F_world = self.trans.get_u0()
+        elapsed = time.perf_counter() - t0
+        self._solve_times.append(elapsed)
+        self._steps += 1
+
+        fallback, reason = FALLBACK_NONE, None
+        if status_r not in (0, 2) or status_t not in (0, 2):
+            reason = "status"
+        elif not (np.all(np.isfinite(tau)) and np.all(np.isfinite(F_world))):
+            reason = "nan"
+        elif elapsed > self.budget_s and not first:
+            reason = "timeout"
+        if reason is None:
+            X_r, U_r = self.rot.get_iterate()
+            X_t, U_t = self.trans.get_iterate()
+            self._prev = (t, X_r, U_r, X_t, U_t)
+            u = np.concatenate([state.R.T @ F_world, tau])
+        else:
+            self._failures[reason] += 1
+            u, fallback = self._fallback(state, ref, t)
+        u_out = self.bounds.project(u, state.R)
+        self._F_prev = state.R @ u_out[0:3]
+        self._fallbacks[fallback] = self._fallbacks.get(fallback, 0) + int(fallback > 0)
+        slack = max(
+            float(self.rot.terminal_slack()[len(self.rot_ocp.bx_idx)]),
+            float(self.trans.terminal_slack()[self.trans_ocp.ng_e]),
+        )
+        exact = fallback == FALLBACK_NONE and slack <= SLACK_TOL
+        if exact:
+            self._terminal_exact_steps += 1
+            if self._first_exact_t is None:
+                self._first_exact_t = t
+        info = {
+            "solve_time_s": elapsed,
+            "terminal_exact": exact,
+            "terminal_slack": slack,
+            "fallback": fallback,
+        }
+        return ControlOutput(u_out, u, info)
+
+    def _iterate(self, solver: AcadosChannelSolver, iters: int) -> int:
+        status = 0
+        u_prev = solver.get_u0()
+        for _ in range(iters):
+            status = solver.solve()
+            if status not in (0, 2):
+                return status
+            u = solver.get_u0()
+            if iters > 1 and np.max(np.abs(u - u_prev)) < 1e-8:
+                break
+            u_prev = u
+        return status
+
+    def _fallback(self, state: PlatformState, ref: Reference, t: float):
+        """The shifted previous solution while it lasts, else the terminal laws."""
+        if self._prev is not None:
+            t_prev, X_r, U_r, X_t, U_t = self._prev
+            s = (t - t_prev) / self.dt
+            if s < self.N - 1:
+                tau = _interp_rows(U_r, s)[0]
+                F_world = _interp_rows(U_t, s)[0]
+                self._restore()
+                return np.concatenate([state.R.T @ F_world, tau]), FALLBACK_SHIFTED
+        self._restore()
+        return self._terminal_law(state, ref), FALLBACK_TERMINAL_LAW
+
+    def _restore(self) -> None:
+        """After a failed solve, start the next one from the last good iterate."""
+        self._last_ref_key = None
+        if self._prev is not None:
+            _, X_r, U_r, X_t, U_t = self._prev
+            self.rot.set_iterate(X_r, U_r)
+            self.trans.set_iterate(X_t, U_t)
+
+    def stats(self) -> dict:
+        ts = np.array(self._solve_times[1:] or self._solve_times) * 1e3
+        return {
+            "solver": "acados SQP-RTI (Gauss-Newton), HPIPM, code-generated",
+            "horizon_steps": self.N,
+            "step_s": self.dt,
+            "solves": len(self._solve_times),
+            "first_solve_ms": (self._solve_times[0] * 1e3) if self._solve_times else None,
+            "solve_time_ms_median": float(np.median(ts)) if ts.size else None,
+            "solve_time_ms_p99": float(np.percentile(ts, 99)) if ts.size else None,
+            "solve_time_ms_max": float(ts.max()) if ts.size else None,
+            "time_budget_ms": self.budget_s * 1e3,
+            "failures": dict(self._failures),
+            "fallback_shifted_steps": self._fallbacks[FALLBACK_SHIFTED],
+            "fallback_terminal_law_steps": self._fallbacks[FALLBACK_TERMINAL_LAW],
+            "terminal_exact_steps": self._terminal_exact_steps,
+            "terminal_first_exact_t_s": self._first_exact_t,
+            "codegen_build_time_s": self.rot.build_time_s + self.trans.build_time_s,
+            "setup_time_s": self.setup_time_s,
+            "terminal_sets": [self.terminal_r.describe(), self.terminal_t.describe()],
+        }
