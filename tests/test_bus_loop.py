@@ -21,9 +21,16 @@ def _fly(sc):
     return summarize(sim.run(), sim.model, sim.bounds)
 
 
+def _paper_flight(**overrides):
+    """paper-flight with the stand-alone geometric law: deterministic and fast, so the
+    difference to the ideal link is the bus's alone."""
+    return with_overrides(load_scenario("paper-flight"), **{"controller.kind": "geometric"},
+                          **overrides)
+
+
 @pytest.fixture(scope="module")
 def paper_flight_pair():
-    sc = load_scenario("paper-flight")
+    sc = _paper_flight()
     return _fly(sc), _fly(with_overrides(sc, bus={}))
 
 
@@ -44,8 +51,7 @@ def test_paper_flight_converges_through_the_bus(paper_flight_pair):
 
 
 def test_fd_with_authentication_in_the_loop():
-    sc = with_overrides(load_scenario("paper-flight"), duration_s=2.0,
-                        bus={"kind": "fd", "auth": {"enabled": True}})
+    sc = _paper_flight(duration_s=2.0, bus={"kind": "fd", "auth": {"enabled": True}})
     s = _fly(sc)
     b = s["bus"]
     assert s["status"] != "error" and b["auth"]
@@ -54,8 +60,8 @@ def test_fd_with_authentication_in_the_loop():
 
 
 def test_bit_errors_and_bus_off_in_the_loop_are_survived_and_counted():
-    sc = with_overrides(
-        load_scenario("paper-flight"), duration_s=2.0,
+    sc = _paper_flight(
+        duration_s=2.0,
         bus={"faults": {"bit_error_rate": 2e-5, "bus_off_node": 2, "bus_off_at_s": 1.0}},
     )
     s = _fly(sc)
@@ -72,6 +78,7 @@ def test_bit_errors_and_bus_off_in_the_loop_are_survived_and_counted():
 
 def test_silent_sub_uav_is_excluded_when_the_rest_keeps_rank_6():
     sc = with_overrides(load_scenario("paper-sim"), duration_s=3.0,
+                        **{"controller.kind": "geometric"},
                         bus={"faults": {"silent_sub_uav": 2, "silent_from_s": 1.0}})
     s = _fly(sc)
     b = s["bus"]
@@ -85,8 +92,7 @@ def test_silent_sub_uav_is_excluded_when_the_rest_keeps_rank_6():
 
 
 def test_silent_sub_uav_of_three_cannot_be_excluded_everyone_lands():
-    sc = with_overrides(load_scenario("paper-flight"), duration_s=2.0,
-                        bus={"faults": {"silent_sub_uav": 1, "silent_from_s": 0.5}})
+    sc = _paper_flight(duration_s=2.0, bus={"faults": {"silent_sub_uav": 1, "silent_from_s": 0.5}})
     s = _fly(sc)
     b = s["bus"]
     assert s["status"] != "error"

@@ -33,6 +33,7 @@ def bus(
     auth: bool | None = typer.Option(None, "--auth/--no-auth", help="SecOC MACs (FD only)."),
     duration: float = typer.Option(2.0, "--duration", help="Bus-only simulation length (s)."),
     fly: bool = typer.Option(False, "--fly", help="Also fly closed loop: bus vs ideal link."),
+    controller: str | None = typer.Option(None, "--controller", help="Outer controller (--fly)."),
     json_out: Path | None = typer.Option(None, "--json", help="Write the results as JSON."),
 ) -> None:
     """Bus load and setpoint latency percentiles of the scenario's Swarmlink bus."""
@@ -50,7 +51,8 @@ def bus(
             bus_data[key] = value
     if auth is not None:
         bus_data["auth"]["enabled"] = auth
-    sc = with_overrides(sc, bus=bus_data)
+    overrides = {} if controller is None else {"controller.kind": controller}
+    sc = with_overrides(sc, bus=bus_data, **overrides)
     cfg, model = sc.bus, PlatformModel.from_scenario(sc)
     timing = timing_of(cfg)
     an = analyse(model.n, timing, cfg.setpoint_rate_hz, cfg.telemetry_rate_hz,
