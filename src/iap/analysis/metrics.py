@@ -36,6 +36,23 @@ def settling_time_s(t: np.ndarray, pos_err: np.ndarray, att_err: np.ndarray) -> 
     return float(t[0] if len(outside) == 0 else t[outside[-1] + 1])
 
 
+def tracking_errors(sc, t: np.ndarray, pos_err: np.ndarray, att_err: np.ndarray) -> dict:
+    """RMS and peak errors against a moving target, after its ramp-in (None if constant)."""
+    keys = ("tracking_rms_position_m", "tracking_rms_attitude_deg", "tracking_max_position_m")
+    traj = sc.target.trajectory
+    window = t >= (traj.ramp_s if traj is not None else 0.0)
+    if traj is None or not window.any():
+        return dict.fromkeys(keys)
+    p, a = pos_err[window], att_err[window]
+    return dict(
+        zip(
+            keys,
+            (float(np.sqrt(np.mean(p**2))), float(np.sqrt(np.mean(a**2))), float(p.max())),
+            strict=True,
+        )
+    )
+
+
 def _finite_or_none(x: float | None) -> float | None:
     return None if x is None or not math.isfinite(x) else float(x)
 
@@ -107,6 +124,7 @@ def summarize(result, model, bounds: WrenchBounds) -> dict:
         else None,
         "message": c.error or c.diverged_reason or "",
     }
+    summary.update(tracking_errors(sc, t, pos_err, att_err))
     if result.controller_stats is not None:
         summary["solver"] = result.controller_stats
     if getattr(result, "bus", None) is not None:

@@ -1,4 +1,4 @@
-"""`iap check FILE`: validate a scenario and print its derived quantities and U margin."""
+"""`iap check FILE`: validate a scenario; print derived quantities, U margin, terminal sets."""
 
 from __future__ import annotations
 
@@ -44,3 +44,9 @@ def check(
     t.add_row("U margin (relative)", f"{rep.margin:+.3f}")
     console.print(t)
     console.print(rep.describe())
+    from iap.control.gmpc.plan import PlanLimits, terminal_sets
+
+    plan = PlanLimits.from_scenario(sc, model)
+    console.print("gmpc terminal sets (Propositions 1-2; levels computed and certified here):")
+    for ts in terminal_sets(sc, model, plan):
+        console.print(f"  {ts.describe()}")

@@ -36,18 +36,23 @@ def attitude_terminal_law(
 
     With a moving reference (R_d' = R_d w_ref^) the rate command of (9) carries the
     reference's rate, w_d = -k1 e_R + R_e^T w_ref, and (10) its derivative; both reduce
-    to the paper's for a constant R_d.
+    to the paper's for a constant R_d. Batched: R (..., 3, 3) and w (..., 3) give
+    tau (..., 3) (the terminal-set certification evaluates thousands at once).
     """
-    w_ref = np.zeros(3) if w_ref is None else w_ref
-    dw_ref = np.zeros(3) if dw_ref is None else dw_ref
-    R_e = R_d.T @ R
-    e_R = vee(R_e)
-    w_ref_body = R_e.T @ w_ref
+    w_ref = np.zeros(3) if w_ref is None else np.asarray(w_ref)
+    dw_ref = np.zeros(3) if dw_ref is None else np.asarray(dw_ref)
+    R_e = np.swapaxes(R_d, -1, -2) @ R
+    R_e_T = np.swapaxes(R_e, -1, -2)
+    skew = 0.5 * (R_e - R_e_T)
+    e_R = np.stack([skew[..., 2, 1], skew[..., 0, 2], skew[..., 1, 0]], axis=-1)
+    w_ref_body = (R_e_T @ w_ref[..., None])[..., 0]
     w_d = -k1 * e_R + w_ref_body
     # d/dt e_R = 1/2 (tr(R_e) I - R_e^T) (w0 - R_e^T w_ref)
-    e_R_dot = 0.5 * (np.trace(R_e) * np.eye(3) - R_e.T) @ (w - w_ref_body)
-    w_d_dot = -k1 * e_R_dot - np.cross(w, w_ref_body) + R_e.T @ dw_ref
-    return -k2 * M_t @ (w - w_d) + np.cross(w, M_t @ w) + M_t @ w_d_dot
+    tr = np.trace(R_e, axis1=-2, axis2=-1)[..., None, None]
+    e_R_dot = (0.5 * (tr * np.eye(3) - R_e_T) @ (w - w_ref_body)[..., None])[..., 0]
+    w_d_dot = -k1 * e_R_dot - np.cross(w, w_ref_body) + (R_e_T @ dw_ref[..., None])[..., 0]
+    Mw = w @ M_t.T
+    return -k2 * (w - w_d) @ M_t.T + np.cross(w, Mw) + w_d_dot @ M_t.T
 
 
 def position_terminal_law(

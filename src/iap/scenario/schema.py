@@ -205,8 +205,10 @@ class GmpcWeights(_Strict):
     r1: NonNegFloat = 0.05  # N_r: |tau0|^2 (1/(N m)^2)
     q21: NonNegFloat = 4.0  # N_t: |p_e|^2
     q22: NonNegFloat = 1.0  # N_t: |v0 - v_d|^2, v_d of (13)
-    r21: NonNegFloat = 0.002  # N_t: |F0 + m_t R0^T g e3|^2 (1/N^2)
-    force_rate: NonNegFloat = 0.05  # on |F - F_previous step|^2 at stage 0 (1/N^2)
+    r21: NonNegFloat = 0.01  # N_t: |F0 + m_t R0^T g e3|^2 (1/N^2)
+    # on |F - F_previous step|^2 at stage 0 (1/N^2): smooths the command, but with the
+    # sub-UAVs' lag it can make the approach oscillate (docs/gmpc.md); off by default
+    force_rate: NonNegFloat = 0.0
     h11: PositiveFloat = 1.0  # V_r: weight of |w0 - w_d|^2
     h21: PositiveFloat = 1.0  # V_t: weight of |p_e|^2
     h22: PositiveFloat = 1.0  # V_t: weight of |v0 - v_d|^2
@@ -226,8 +228,12 @@ class GmpcConfig(_Strict):
     speed_margin_mps: NonNegFloat = 0.12  # the MPC plans with v_max minus this
     force_margin: Annotated[float, Field(ge=0.0, lt=1.0)] = 0.05  # fraction of F_m,h, F_m,z
     obstacle_margin_m: NonNegFloat = 0.3  # keep-out beyond each obstacle's radius
-    # Per-solve time budget; None = the control period 1 / rate_hz.
+    # Per-solve time budget; None = the control period 1 / rate_hz. Solves over it are
+    # always counted; with enforce_time_budget they are replaced by the fallback (what
+    # a real-time deployment wants). Off by default so that a simulation does not
+    # depend on the load of the machine it runs on (replays reproduce exactly).
     time_budget_s: PositiveFloat | None = None
+    enforce_time_budget: bool = False
     # SQP iterations: to convergence on the first step, then one per step (RTI).
     first_step_sqp_iterations: Annotated[int, Field(ge=1, le=200)] = 50
     iterations_per_step: Annotated[int, Field(ge=1, le=50)] = 1
@@ -370,6 +376,19 @@ class Scenario(_Strict):
                 f"{self.limits.tilt_max_deg}",
                 f"{list(rv)} (tilt {tilt_deg:.2f} deg)",
             )
+        if self.target.trajectory is not None:
+            from iap.sim.reference import ReferenceTrajectory
+
+            traj = ReferenceTrajectory(self, np.zeros(3))
+            times = np.linspace(0.0, self.duration_s, 500)
+            worst = max(math.degrees(tilt_rad(traj.pose(t)[1])) for t in times)
+            if worst > self.limits.tilt_max_deg:
+                raise cross_field_error(
+                    "target.trajectory",
+                    f"a trajectory that tilts the MP by at most limits.tilt_max_deg = "
+                    f"{self.limits.tilt_max_deg}",
+                    f"a tilt of {worst:.2f} deg",
+                )
         return self
 
     @model_validator(mode="after")

@@ -32,7 +32,7 @@ from iap.model.platform import PlatformModel
 from iap.model.wrench_set import WrenchBounds
 from iap.scenario.schema import Scenario
 from iap.sim.reference import ReferenceTrajectory
-from iap.sim.trajectory_log import TrajectoryLog
+from iap.sim.trajectory_log import CONTROLLER_COLUMNS, TrajectoryLog
 from iap.so3 import matrix_from_rotvec, quat_wxyz_from_matrix
 
 
@@ -274,5 +274,6 @@ class Simulation:
             target_mp[1],
             self.bounds.excess(out.u0_body, R0),
             [excess_unclipped, np.linalg.norm(o.contact_torque_mp_nm, axis=1).sum()],
+            [float(out.info.get(c, math.nan)) for c in CONTROLLER_COLUMNS],
         ]
         return np.concatenate([np.ravel(np.asarray(p, dtype=float)) for p in parts])

@@ -27,7 +27,13 @@ def trajectory_columns(n_sub_uavs: int) -> list[str]:
     cols += ["pd_x_m", "pd_y_m", "pd_z_m"] + [f"qd_{c}" for c in _QUAT]
     cols += ["u_excess_torque_nm", "u_excess_fh_n", "u_excess_fz_n"]
     cols += ["u_unclipped_excess_max", "contact_torque_norm_nm"]
+    cols += list(CONTROLLER_COLUMNS)
     return cols
+
+
+# Per-step facts an optimising controller reports (NaN for the others), from
+# ControlOutput.info under the same names.
+CONTROLLER_COLUMNS = ("solve_time_ms", "terminal_exact", "fallback")
 
 
 COLUMN_DOCS = {
@@ -47,6 +53,9 @@ COLUMN_DOCS = {
     "u_excess_*": "excess of u_cmd over the torque / horizontal / vertical bound of U (<= 0 in)",
     "u_unclipped_excess_max": "largest excess of the controller's wrench before projection into U",
     "contact_torque_norm_nm": "sum of the joint-limit torque norms on the MP (N m)",
+    "solve_time_ms": "the MPC's solve time this step (ms; NaN for other controllers)",
+    "terminal_exact": "1 if the MPC's terminal constraints held exactly (zero slack), else 0",
+    "fallback": "0 MPC solution applied, 1 shifted previous solution, 2 terminal laws",
 }
 
 

@@ -121,7 +121,7 @@ def _acados_ocp(ch: ChannelOcp, horizon: int, name: str, export_dir: Path):
     o.qp_solver_cond_N = horizon
     o.qp_solver_iter_max = 50
     o.qp_solver_warm_start = 1
-    o.hpipm_mode = "SPEED"
+    o.hpipm_mode = "ROBUST"
     o.print_level = 0
     o.ext_fun_compile_flags = "-O2"
     ocp.code_export_directory = str(export_dir / "c_generated_code")
@@ -221,6 +221,10 @@ class AcadosChannelSolver:
             self._out_set(self._config, self._dims, self._out, i, b"x", self._ptr(X[i]))
         for i in range(self.N):
             self._out_set(self._config, self._dims, self._out, i, b"u", self._ptr(U[i]))
+
+    def reset_memory(self) -> None:
+        """Forget the iterate and the QP solver's warm start (after a failed solve)."""
+        self._s.reset()
 
     def solve(self) -> int:
         return int(self._solve(self._capsule))

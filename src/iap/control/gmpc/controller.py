@@ -8,7 +8,8 @@ Each outer step:
 3. the rotational OCP is solved, then the translational one (with the planned
    attitude as a parameter when U is read in the body frame), each by SQP-RTI
    (one Gauss-Newton SQP iteration, HPIPM) -- to convergence on the first step;
-4. safety: a solve that fails, returns NaN or exceeds its time budget is replaced by
+4. safety: a solve that fails, returns NaN or (when enforced) exceeds its time
+   budget is replaced by
    the previous solution's input at this time (shifted), else by the terminal laws
    (10), (14); either way the output is projected into U. Fallbacks are counted.
 Feasibility from any initial error comes from softening: every state and terminal
@@ -27,6 +28,7 @@ import numpy as np
 from iap.control.base import ControlOutput, OuterController, PlatformState, Reference
 from iap.control.geometric import attitude_terminal_law, position_terminal_law
 from iap.control.gmpc.acados_solver import H_LOWER, AcadosChannelSolver
+from iap.control.gmpc.plan import PlanLimits, terminal_sets
 from iap.control.gmpc.polytope import ball_polytope, disc_polygon
 from iap.control.gmpc.problem import (
     N_FORCE_SIDES,
@@ -37,11 +39,10 @@ from iap.control.gmpc.problem import (
     translational_ocp,
     translational_weights,
 )
-from iap.control.gmpc.terminal import rotational_terminal_set, translational_terminal_set
 from iap.model.platform import PlatformModel
 from iap.model.wrench_set import WrenchBounds
 from iap.sim.reference import ReferenceTrajectory
-from iap.so3 import E3, tilt_rad
+from iap.so3 import E3
 
 SLACK_TOL = 1e-6  # a terminal slack below this counts as "held exactly"
 FALLBACK_NONE, FALLBACK_SHIFTED, FALLBACK_TERMINAL_LAW = 0, 1, 2
@@ -75,19 +76,10 @@ class GmpcController(OuterController):
         self.M = model.inertia_total_kgm2
         self.reference = ReferenceTrajectory(scenario, model.com_in_mp_m)
         self.frame = lim.force_frame
-        # The plan keeps margins inside the limits: the sub-UAVs lag the command, so the
-        # applied force and the real speed overshoot the plan a little.
-        self.v_plan = max(lim.speed_max_mps - cfg.speed_margin_mps, 1e-3)
-        self.F_h_plan = lim.force_horizontal_max_n * (1 - cfg.force_margin)
-        self.F_z_plan = lim.force_vertical_max_n * (1 - cfg.force_margin)
-        self._F_prev = -self.m * self.g * E3
-        self.obstacles = [
-            (
-                np.array(o.center_m),
-                o.radius_m + cfg.obstacle_margin_m + np.linalg.norm(model.com_in_mp_m),
-            )
-            for o in scenario.obstacle
-        ]
+        self.plan = PlanLimits.from_scenario(scenario, model)
+        self.v_plan = self.plan.speed_mps
+        self.F_h_plan, self.F_z_plan = self.plan.force_h_n, self.plan.force_z_n
+        self.obstacles = list(self.plan.obstacles)
         self.rot_ocp = rotational_ocp()
         self.trans_ocp = translational_ocp(len(self.obstacles), self.frame)
         self._terminal_sets(scenario)
@@ -102,42 +94,7 @@ class GmpcController(OuterController):
 
     # ---- set-up -----------------------------------------------------------------------
     def _terminal_sets(self, scenario) -> None:
-        lim, g, w = scenario.limits, self.gains, self.cfg.weights
-        refs = self.reference.samples(scenario.duration_s)
-        acc = np.array([r.a_mps2 for r in refs])
-        obstacle_d = tuple(
-            min(float(np.linalg.norm(r.p_m - c)) for r in refs) - rho for c, rho in self.obstacles
-        )
-        self.terminal_t = translational_terminal_set(
-            self.m,
-            self.g,
-            g.k3_per_s,
-            g.k4_per_s,
-            w,
-            self.dt,
-            lim.force_horizontal_max_n,
-            lim.force_vertical_max_n,
-            self.frame,
-            math.radians(lim.tilt_max_deg),
-            self.v_plan,
-            ref_speed_max_mps=max(float(np.linalg.norm(r.v_mps)) for r in refs),
-            ref_accel_h_max=float(np.max(np.hypot(acc[:, 0], acc[:, 1]))),
-            ref_accel_z_max=float(np.max(np.abs(acc[:, 2]))),
-            obstacle_distances_m=obstacle_d,
-        )
-        step = max(1, len(refs) // 20)
-        self.terminal_r = rotational_terminal_set(
-            self.M,
-            g.k1_per_s,
-            g.k2_per_s,
-            w,
-            self.dt,
-            lim.torque_norm_max_nm,
-            math.radians(lim.tilt_max_deg),
-            max(tilt_rad(r.R) for r in refs),
-            ref_rates=[(r.w_radps, r.dw_radps2) for r in refs[::step]],
-            x_next=self.rot_ocp.fn("x_next"),
-        )
+        self.terminal_r, self.terminal_t = terminal_sets(scenario, self.model, self.plan)
         self.eps_t = max(self.terminal_t.level, 1e-9)
         self.eps_r = max(self.terminal_r.level, 1e-9)
 
@@ -262,6 +219,8 @@ class GmpcController(OuterController):
         self._terminal_exact_steps = 0
         self._first_exact_t: float | None = None
         self._steps = 0
+        self._over_budget = 0
+        self._retries = 0
         self._F_prev = -self.m * self.g * E3
 
     def _horizon_refs(self, t: float, ref: Reference) -> list[Reference]:
@@ -348,12 +307,12 @@ class GmpcController(OuterController):
         self._set_params(t, refs, guess[0])
         self._align_polytopes(refs[-1].p_m - state.p_m)
         iters = self.cfg.first_step_sqp_iterations if first else self.cfg.iterations_per_step
-        status_r = self._iterate(self.rot, iters)
+        status_r = self._solve_channel(self.rot, iters, guess[0], guess[1])
         if self.frame == "body":
             X_rot_plan, _ = self.rot.get_iterate()
             self._last_ref_key = None
             self._set_params(t, refs, X_rot_plan)
-        status_t = self._iterate(self.trans, iters)
+        status_t = self._solve_channel(self.trans, iters, guess[2], guess[3])
         tau = self.rot.get_u0()
         F_world = self.trans.get_u0()
         elapsed = time.perf_counter() - t0
@@ -366,7 +325,9 @@ class GmpcController(OuterController):
         elif not (np.all(np.isfinite(tau)) and np.all(np.isfinite(F_world))):
             reason = "nan"
         elif elapsed > self.budget_s and not first:
-            reason = "timeout"
+            self._over_budget += 1
+            if self.cfg.enforce_time_budget:
+                reason = "timeout"
         if reason is None:
             X_r, U_r = self.rot.get_iterate()
             X_t, U_t = self.trans.get_iterate()
@@ -388,12 +349,22 @@ class GmpcController(OuterController):
             if self._first_exact_t is None:
                 self._first_exact_t = t
         info = {
-            "solve_time_s": elapsed,
+            "solve_time_ms": elapsed * 1e3,
             "terminal_exact": exact,
             "terminal_slack": slack,
             "fallback": fallback,
         }
         return ControlOutput(u_out, u, info)
+
+    def _solve_channel(self, solver: AcadosChannelSolver, iters: int, X0, U0) -> int:
+        """SQP-RTI iterations; a failed QP is retried once from a cold QP solver."""
+        status = self._iterate(solver, iters)
+        if status not in (0, 2):
+            self._retries += 1
+            solver.reset_memory()
+            solver.set_iterate(X0, U0)
+            status = self._iterate(solver, iters)
+        return status
 
     def _iterate(self, solver: AcadosChannelSolver, iters: int) -> int:
         status = 0
@@ -424,6 +395,9 @@ class GmpcController(OuterController):
     def _restore(self) -> None:
         """After a failed solve, start the next one from the last good iterate."""
         self._last_ref_key = None
+        self.rot.reset_memory()
+        self.trans.reset_memory()
+        self._alignment = None  # reset() clears the constraint data set per step too
         if self._prev is not None:
             _, X_r, U_r, X_t, U_t = self._prev
             self.rot.set_iterate(X_r, U_r)
@@ -441,6 +415,9 @@ class GmpcController(OuterController):
             "solve_time_ms_p99": float(np.percentile(ts, 99)) if ts.size else None,
             "solve_time_ms_max": float(ts.max()) if ts.size else None,
             "time_budget_ms": self.budget_s * 1e3,
+            "time_budget_enforced": self.cfg.enforce_time_budget,
+            "over_budget_steps": self._over_budget,
+            "qp_retries": self._retries,  # failed QPs that succeeded on a cold retry
             "failures": dict(self._failures),
             "fallback_shifted_steps": self._fallbacks[FALLBACK_SHIFTED],
             "fallback_terminal_law_steps": self._fallbacks[FALLBACK_TERMINAL_LAW],

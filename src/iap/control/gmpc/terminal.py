@@ -58,9 +58,10 @@ class TerminalSet:
 
     def describe(self) -> str:
         ok = "certified" if self.certified else "NOT certified"
+        how = f"on {self.n_samples} samples" if self.n_samples else "exactly (closed form)"
         return (
             f"{self.channel}: eps = {self.level:.4g} (limited by {self.limited_by}), "
-            f"terminal weight c = {self.weight_scale:.4g}; {ok} on {self.n_samples} samples "
+            f"terminal weight c = {self.weight_scale:.4g}; {ok} {how} "
             f"(max input excess {self.max_input_excess:.2e}, max c dV/dt + N = "
             f"{self.max_decrease:.2e}, discrete {self.max_decrease_discrete:.2e})"
         )
@@ -171,10 +172,7 @@ def _rot_states(phi, w_e, k1, w_ref):
 
 
 def _torques(R_e, w, M, k1, k2, w_ref, dw_ref):
-    I3 = np.eye(3)
-    return np.array(
-        [attitude_terminal_law(R_e[i], w[i], I3, M, k1, k2, w_ref, dw_ref) for i in range(len(w))]
-    )
+    return attitude_terminal_law(R_e, w, np.eye(3), M, k1, k2, w_ref, dw_ref)
 
 
 def rotational_terminal_set(

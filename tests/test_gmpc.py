@@ -1,0 +1,280 @@
+"""The geometric MPC `gmpc` (issue 3): closed-loop results, LQR agreement, terminal
+sets, feasibility from random initial errors, fallbacks, tracking, the build cache.
+
+Every solver here is the real one: acados code-generated (gcc), cached per shape.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from iap.control.base import PlatformState
+from iap.control.geometric import attitude_terminal_law
+from iap.control.gmpc.plan import PlanLimits, terminal_sets
+from iap.model.platform import PlatformModel
+from iap.scenario.loader import load_scenario, with_overrides
+from iap.sim.loop import Simulation
+from iap.sim.runner import run_to_dir
+from iap.so3 import E3, exp_so3
+
+
+def _platform_state(sim: Simulation, state) -> PlatformState:
+    return PlatformState(
+        state.t_s, state.x[0:3].copy(), state.x[3:6].copy(), state.R[0].copy(), state.x[6:9].copy()
+    )
+
+
+@pytest.fixture(scope="module")
+def flight_summary(tmp_path_factory):
+    out = tmp_path_factory.mktemp("gmpc-flight")
+    return run_to_dir(load_scenario("paper-flight"), out, plots=False)
+
+
+def test_paper_flight_meets_the_issue_goals(flight_summary):
+    s = flight_summary
+    sc = load_scenario("paper-flight")
+    assert s["controller"] == "gmpc"
+    assert s["status"] == "converged"
+    assert s["max_input_violation"] <= 1e-6
+    assert s["max_speed_mps"] <= sc.limits.speed_max_mps + 1e-3
+    assert s["max_joint_angle_deg"] < sc.sub_uav[0].joint_cone_deg
+    assert s["joint_limit_contact_s"] == 0.0
+    assert s["settling_time_s"] <= 9.0
+    solver = s["solver"]
+    assert solver["failures"]["status"] == 0 and solver["failures"]["nan"] == 0
+    assert solver["fallback_terminal_law_steps"] == 0
+    # the terminal constraint becomes satisfiable on the way in and then holds
+    assert solver["terminal_exact_steps"] > 0.5 * solver["solves"]
+    assert solver["terminal_first_exact_t_s"] < s["settling_time_s"]
+
+
+def test_paper_sim_avoids_the_obstacle_under_disturbances(tmp_path):
+    sc = load_scenario("paper-sim")
+    assert sc.disturbance.gust_rate_per_s > 0 and sc.obstacle
+    s = run_to_dir(sc, tmp_path, plots=False)
+    assert s["status"] == "converged"
+    assert s["min_obstacle_clearance_m"] >= 0.0
+    assert s["solver"]["failures"]["status"] == 0
+
+
+def _lqr_first_input(A, B, Q, R_stages, P_N, x0):
+    """u_0 of the finite-horizon discrete LQR (Riccati recursion), cost 1/2 x'Qx + 1/2 u'Ru."""
+    P = P_N
+    K = None
+    for R in reversed(R_stages):
+        K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+        P = Q + A.T @ P @ (A - B @ K)
+    return -K @ x0
+
+
+def test_first_input_matches_discrete_lqr_at_small_errors():
+    """No active constraint, tiny error: the MPC is the finite-horizon LQR of its
+    linearisation (built here independently, from the weights and the model)."""
+    xi0 = np.array([2e-4, -1e-4, 1.5e-4])  # rad, attitude error R_d^T R0 = exp(xi0)
+    w0 = np.array([-1e-4, 2e-4, 5e-5])  # rad/s
+    dp0 = np.array([3e-4, -2e-4, 1e-4])  # m
+    v0 = np.array([1e-4, 1e-4, -2e-4])  # m/s
+    sc = with_overrides(
+        load_scenario("paper-flight"),
+        **{
+            "target.position_m": (0.0, 0.0, -2.0),
+            "target.attitude_rotvec_rad": (0.0, 0.0, 0.0),
+            "initial.position_m": tuple(np.array([0.0, 0.0, -2.0]) + dp0),
+            "initial.attitude_rotvec_rad": tuple(xi0),
+            "initial.velocity_mps": tuple(v0),
+            "initial.angular_velocity_radps": tuple(w0),
+        },
+    )
+    sim = Simulation(sc)
+    c = sim.controller
+    state = sim.initial_state()
+    out = c.compute(_platform_state(sim, state), sim.reference(0.0))
+    R0 = state.R[0]
+    tau = out.u0_unclipped_body[3:]
+    dF = R0 @ out.u0_unclipped_body[:3] + c.m * c.g * E3
+
+    N, dt = c.N, c.dt
+    w, g = sc.controller.gmpc.weights, sc.controller.geometric
+    I3, Z3 = np.eye(3), np.zeros((3, 3))
+    A = np.block([[I3, dt * I3], [Z3, I3]])
+
+    # rotational channel in (xi, w): residuals e_R ~ xi, w_e ~ w + k1 xi, tr(I - R_e) ~ |xi|^2
+    M_inv = np.linalg.inv(c.M)
+    B_r = np.vstack([dt**2 / 2 * M_inv, dt * M_inv])
+    k1 = g.k1_per_s
+    Q_r = (
+        2
+        * dt
+        * np.kron([[w.q_attitude + w.q11 + w.q12 * k1**2, w.q12 * k1], [w.q12 * k1, w.q12]], I3)
+    )
+    c_r = c.terminal_r.weight_scale
+    P_r = c_r * np.kron([[1 + w.h11 * k1**2, w.h11 * k1], [w.h11 * k1, w.h11]], I3)
+    tau_lqr = _lqr_first_input(A, B_r, Q_r, [2 * dt * w.r1 * I3] * N, P_r, np.r_[xi0, w0])
+
+    # translational channel in (p_e, v), input dF = F + m g e3
+    m, k3 = c.m, g.k3_per_s
+    B_t = np.vstack([dt**2 / (2 * m) * I3, dt / m * I3])
+    Q_t = 2 * dt * np.kron([[w.q21 + w.q22 * k3**2, w.q22 * k3], [w.q22 * k3, w.q22]], I3)
+    c_t = c.terminal_t.weight_scale
+    P_t = c_t * np.kron([[w.h21 + w.h22 * k3**2, w.h22 * k3], [w.h22 * k3, w.h22]], I3)
+    R_t = [2 * dt * (w.r21 + w.force_rate) * I3] + [2 * dt * w.r21 * I3] * (N - 1)
+    dF_lqr = _lqr_first_input(A, B_t, Q_t, R_t, P_t, np.r_[dp0, v0])
+
+    assert out.info["terminal_exact"]
+    np.testing.assert_allclose(tau, tau_lqr, rtol=1e-3, atol=1e-3 * np.abs(tau_lqr).max())
+    np.testing.assert_allclose(dF, dF_lqr, rtol=1e-3, atol=1e-3 * np.abs(dF_lqr).max())
+
+
+def _random_layout_scenario(seed: int):
+    """paper-flight with four sub-UAVs on an irregular layout (w_c != 0): arms jittered
+    +-20 deg off a square, radii 0.4-0.7 m (a platform one would build)."""
+    rng = np.random.default_rng(seed)
+    sc = load_scenario("paper-flight")
+    sub = sc.sub_uav[0]
+    angles = np.arange(4) * np.pi / 2 + np.radians(rng.uniform(-20, 20, 4))
+    radii = rng.uniform(0.4, 0.7, 4)
+    subs = [
+        sub.model_copy(update={"position_m": (r * math.cos(a), r * math.sin(a), 0.0)})
+        for a, r in zip(angles, radii, strict=True)
+    ]
+    return sc.model_copy(update={"sub_uav": subs})
+
+
+@pytest.mark.parametrize("name", ["paper-flight", "paper-sim", "track-6d", "layout"])
+def test_terminal_sets_are_certified_and_hold_on_fresh_samples(name):
+    sc = _random_layout_scenario(3) if name == "layout" else load_scenario(name)
+    model = PlatformModel.from_scenario(sc)
+    plan = PlanLimits.from_scenario(sc, model)
+    rot, trans = terminal_sets(sc, model, plan)
+    assert rot.certified and trans.certified, (rot.describe(), trans.describe())
+    assert rot.level > 0 and trans.level > 0
+    if sc.target.trajectory is not None:
+        return
+    # Independent check of Omega_t: sample it, apply (13)-(14), check U and dV/dt + N <= 0.
+    rng = np.random.default_rng(7)
+    g, w = sc.controller.geometric, sc.controller.gmpc.weights
+    m, k3, k4 = model.mass_total_kg, g.k3_per_s, g.k4_per_s
+    z = rng.normal(size=(5000, 6))
+    V = 0.5 * (w.h21 * np.sum(z[:, :3] ** 2, 1) + w.h22 * np.sum(z[:, 3:] ** 2, 1))
+    z *= np.sqrt(trans.level / V * rng.uniform(0, 1, 5000) ** (1 / 3))[:, None]
+    p_e, v_e = z[:, :3], z[:, 3:]
+    dF = m * (k3**2 * p_e - (k3 + k4) * v_e)
+    _, fh_in, _ = plan.inscribed()
+    assert np.hypot(dF[:, 0], dF[:, 1]).max() <= fh_in + 1e-9
+    assert np.abs(dF[:, 2]).max() <= plan.force_z_n + 1e-9
+    v = v_e - k3 * p_e
+    Vdot = w.h21 * np.sum(p_e * v, 1) + w.h22 * np.sum(v_e * (-k4 * v_e), 1)
+    N_t = w.q21 * np.sum(p_e**2, 1) + w.q22 * np.sum(v_e**2, 1) + w.r21 * np.sum(dF**2, 1)
+    assert np.max(trans.weight_scale * Vdot + N_t) <= 0.0
+    # ... and of Omega_r: the torque law stays inside the torque polytope's ball.
+    _, _, tau_in = plan.inscribed()
+    theta = np.arccos(1 - rng.uniform(0, 1, 2000) * rot.level)
+    axes = rng.normal(size=(2000, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    R_e = np.array([exp_so3(a * t) for a, t in zip(axes, theta, strict=True)])
+    tau = attitude_terminal_law(
+        R_e, np.zeros((2000, 3)), np.eye(3), model.inertia_total_kgm2, g.k1_per_s, g.k2_per_s
+    )
+    assert np.linalg.norm(tau, axis=1).max() <= tau_in
+
+
+@pytest.mark.parametrize("seed", [11, 12])
+def test_feasible_at_every_step_from_random_initial_errors(seed):
+    """Random layout, random start inside the limits (yaw +-180, tilt to the limit)."""
+    rng = np.random.default_rng(seed)
+    sc = _random_layout_scenario(seed)
+    tilt = math.radians(sc.limits.tilt_max_deg) * rng.uniform(0.3, 0.95)
+    tilt_axis = np.array([*rng.normal(size=2), 0.0])
+    tilt_axis /= np.linalg.norm(tilt_axis)
+    yaw = rng.uniform(-math.pi, math.pi)
+    R0 = exp_so3(yaw * E3) @ exp_so3(tilt * tilt_axis)
+    from scipy.spatial.transform import Rotation
+
+    sc = with_overrides(
+        sc,
+        **{
+            "duration_s": 6.0,
+            "initial.position_m": tuple(rng.uniform(-8, 8, 3)),
+            "initial.attitude_rotvec_rad": tuple(Rotation.from_matrix(R0).as_rotvec()),
+            "initial.velocity_mps": tuple(rng.uniform(-1, 1, 3) / math.sqrt(3)),
+        },
+    )
+    sim = Simulation(sc)
+    res = sim.run()
+    stats = res.controller_stats
+    assert res.counters.error is None and res.counters.diverged_reason is None
+    assert stats["failures"]["status"] == 0 and stats["failures"]["nan"] == 0
+    assert stats["fallback_terminal_law_steps"] == 0
+    # the solution at every step is the MPC's, inside U (projection changes nothing)
+    assert np.all(res.trajectory["u_unclipped_excess_max"] <= 1e-6)
+
+
+def test_time_budget_fallbacks_shifted_then_terminal_law():
+    """A budget no solve can meet: every later step falls back, first on the shifted
+    previous solution while it lasts, then on the terminal laws; never outside U."""
+    sc = with_overrides(
+        load_scenario("paper-flight"),
+        **{
+            "duration_s": 2.0,
+            "controller.gmpc.time_budget_s": 1e-9,
+            "controller.gmpc.enforce_time_budget": True,
+        },
+    )
+    sim = Simulation(sc)
+    res = sim.run()
+    st = res.controller_stats
+    steps = res.counters.outer_steps
+    assert st["failures"]["timeout"] == steps - 1  # the first solve is exempt
+    # the previous plan covers N - 1 MPC steps = (N - 1) dt / control period outer steps
+    shifted = int(np.ceil((sc.controller.gmpc.horizon_steps - 1) * 0.05 / 0.02)) - 1
+    assert st["fallback_shifted_steps"] == pytest.approx(shifted, abs=1)
+    assert st["fallback_terminal_law_steps"] == steps - 1 - st["fallback_shifted_steps"]
+    fb = res.trajectory["fallback"]
+    assert fb[0] == 0 and set(np.unique(fb[1:])) == {1.0, 2.0}
+    assert np.all(res.trajectory["u_excess_torque_nm"] <= 1e-9)
+    assert np.all(res.trajectory["u_excess_fh_n"] <= 1e-9)
+    assert np.all(res.trajectory["u_excess_fz_n"] <= 1e-9)
+
+
+def test_failed_solve_uses_the_shifted_previous_solution(monkeypatch):
+    sc = with_overrides(load_scenario("paper-flight"), **{"duration_s": 1.0})
+    sim = Simulation(sc)
+    c = sim.controller
+    real = c.trans.solve
+
+    def flaky():
+        return 4 if c._steps in (30, 31) else real()  # QP failures at two steps mid-run
+
+    monkeypatch.setattr(c.trans, "solve", flaky)
+    res = sim.run()
+    st = res.controller_stats
+    assert st["failures"]["status"] >= 1
+    assert st["fallback_shifted_steps"] == st["failures"]["status"]
+    assert st["fallback_terminal_law_steps"] == 0
+    assert res.counters.error is None
+
+
+def test_track_6d_tracks_position_and_attitude_independently(tmp_path):
+    s = run_to_dir(load_scenario("track-6d"), tmp_path, plots=False)
+    assert s["status"] == "converged"
+    assert s["tracking_rms_position_m"] < 0.1
+    assert s["tracking_rms_attitude_deg"] < 2.0
+    assert s["max_input_violation"] <= 1e-6
+
+
+def test_generated_code_is_cached_per_shape():
+    from iap.control.gmpc.acados_solver import AcadosChannelSolver, cache_root
+    from iap.control.gmpc.problem import rotational_ocp
+
+    a = AcadosChannelSolver(rotational_ocp(), 20, "rot")
+    b = AcadosChannelSolver(rotational_ocp(), 20, "rot")
+    assert not b.built_now and b.build_time_s == a.build_time_s > 0
+    assert (cache_root() / a.name / "BUILT").exists()
+    import iap
+
+    source_tree = Path(iap.__file__).resolve().parents[2]
+    assert source_tree not in cache_root().resolve().parents  # outside the source tree
