@@ -19,7 +19,7 @@ import numpy as np
 from iap.control.base import ControlOutput, OuterController, PlatformState, Reference
 from iap.model.platform import PlatformModel
 from iap.model.wrench_set import WrenchBounds
-from iap.so3 import E3, vee
+from iap.so3 import E3
 
 
 def attitude_terminal_law(
