@@ -11,6 +11,7 @@ import sys
 import typer
 
 from iap.cli import (
+    bench_cmd,
     bus_cmd,
     campaign_cmd,
     check_cmd,
@@ -45,6 +46,7 @@ app.command("campaign")(campaign_cmd.campaign)
 app.command("px4-bridge")(px4_cmd.px4_bridge)
 app.command("px4-endpoint")(px4_cmd.px4_endpoint)
 app.command("gcs-send")(px4_cmd.gcs_send)
+app.add_typer(bench_cmd.app, name="bench")
 
 
 def main(argv: list[str] | None = None) -> int:

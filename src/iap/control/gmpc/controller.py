@@ -28,6 +28,7 @@ import numpy as np
 from iap.control.base import ControlOutput, OuterController, PlatformState, Reference
 from iap.control.geometric import attitude_terminal_law, position_terminal_law
 from iap.control.gmpc.acados_solver import H_LOWER, AcadosChannelSolver
+from iap.control.gmpc.ipopt_solver import IpoptChannelSolver
 from iap.control.gmpc.plan import PlanLimits, terminal_sets
 from iap.control.gmpc.polytope import ball_polytope, disc_polygon
 from iap.control.gmpc.problem import (
@@ -63,7 +64,11 @@ def _interp_rows(A: np.ndarray, s: float) -> np.ndarray:
 class GmpcController(OuterController):
     kind = "gmpc"
 
-    def __init__(self, model: PlatformModel, bounds: WrenchBounds, scenario):
+    def __init__(
+        self, model: PlatformModel, bounds: WrenchBounds, scenario, backend: str = "acados"
+    ):
+        """``backend``: "acados" (real time) or "ipopt" (the same problem solved to
+        convergence at every step: the reference for benchmarks and tests)."""
         self.model, self.bounds, self.scenario = model, bounds, scenario
         cfg = self.cfg = scenario.controller.gmpc
         self.gains = scenario.controller.geometric
@@ -84,8 +89,10 @@ class GmpcController(OuterController):
         self.trans_ocp = translational_ocp(len(self.obstacles), self.frame)
         self._terminal_sets(scenario)
         t0 = time.perf_counter()
-        self.rot = AcadosChannelSolver(self.rot_ocp, self.N, "rot")
-        self.trans = AcadosChannelSolver(
+        solver_cls = AcadosChannelSolver if backend == "acados" else IpoptChannelSolver
+        self.backend = backend
+        self.rot = solver_cls(self.rot_ocp, self.N, "rot")
+        self.trans = solver_cls(
             self.trans_ocp, self.N, f"trans|{self.frame}|{len(self.obstacles)}"
         )
         self.setup_time_s = time.perf_counter() - t0
@@ -307,6 +314,8 @@ class GmpcController(OuterController):
         self._set_params(t, refs, guess[0])
         self._align_polytopes(refs[-1].p_m - state.p_m)
         iters = self.cfg.first_step_sqp_iterations if first else self.cfg.iterations_per_step
+        if self.backend == "ipopt":
+            iters = 1  # each solve is converged
         status_r = self._solve_channel(self.rot, iters, guess[0], guess[1])
         if self.frame == "body":
             X_rot_plan, _ = self.rot.get_iterate()
@@ -406,7 +415,9 @@ class GmpcController(OuterController):
     def stats(self) -> dict:
         ts = np.array(self._solve_times[1:] or self._solve_times) * 1e3
         return {
-            "solver": "acados SQP-RTI (Gauss-Newton), HPIPM, code-generated",
+            "solver": "acados SQP-RTI (Gauss-Newton), HPIPM, code-generated"
+            if self.backend == "acados"
+            else "IPOPT to convergence (reference)",
             "horizon_steps": self.N,
             "step_s": self.dt,
             "solves": len(self._solve_times),

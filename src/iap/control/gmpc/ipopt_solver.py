@@ -1,144 +1,222 @@
 """The same channel OCP solved to convergence by IPOPT (CasADi): the reference solution.
 
-Multiple shooting on exactly the expressions of :mod:`iap.control.gmpc.problem`, with
-the soft constraints' slacks as explicit variables carrying the same L1 + L2
-penalties the acados solver uses. Used to check the real-time solver (closed-loop
-cost, benchmarks, tests); not fast, not meant to fly.
+A drop-in for :class:`~iap.control.gmpc.acados_solver.AcadosChannelSolver`: it takes
+the same calls (parameters, weights, bounds, polytopes, slack penalties per stage,
+the initial state, an initial guess), records the numbers, and solves the NLP that
+acados would see -- multiple shooting on exactly the expressions of
+:mod:`iap.control.gmpc.problem`, every soft constraint with explicit slacks carrying
+the same L1 + L2 penalties -- by IPOPT, to a tight tolerance. ``GmpcController(...,
+backend="ipopt")`` is then the converged version of the real-time controller, with
+the problem identical by construction (benchmarks, tests). Not fast, not meant to fly.
 """
 
 from __future__ import annotations
+
+import time
 
 import casadi as ca
 import numpy as np
 
 from iap.control.gmpc.problem import ChannelOcp
 
+_INF = 1e3  # matches the inactive bounds the controller sets
+
+
+class _Recorder:
+    """Stands in for acados' Python solver object: ``cost_set``/``constraints_set``."""
+
+    def __init__(self, owner: IpoptChannelSolver):
+        self._o = owner
+
+    def cost_set(self, stage: int, field: str, value) -> None:
+        self._o.set_constraint(stage, field, value)
+
+    def constraints_set(self, stage: int, field: str, value) -> None:
+        self._o.set_constraint(stage, field, value)
+
+    def get_stats(self, field: str):
+        return self._o._stats.get(field, 0.0)
+
+    def get_cost(self) -> float:
+        return self._o._cost
+
 
 class IpoptChannelSolver:
-    def __init__(self, ch: ChannelOcp, horizon: int, tol: float = 1e-10):
+    def __init__(self, ch: ChannelOcp, horizon: int, tag: str = "", tol: float = 1e-9):
         self.ch, self.N = ch, horizon
-        nx, nu, npar = ch.x.shape[0], ch.u.shape[0], ch.p.shape[0]
-        N = horizon
+        self.nx, self.nu = ch.x.shape[0], ch.u.shape[0]
+        self.name = f"ipopt_{ch.name}"
+        self.build_time_s, self.built_now = 0.0, False
+        self._tol = tol
+        self._data = [dict() for _ in range(horizon + 1)]
+        self._params = [np.zeros(ch.p.shape[0]) for _ in range(horizon + 1)]
+        self._x0 = np.zeros(self.nx)
+        self._X = np.zeros((horizon + 1, self.nx))
+        self._U = np.zeros((horizon, self.nu))
+        self._su_e = np.zeros(len(ch.bx_idx) + ch.ng_e + len(ch.h_e_soft))
+        self._stats: dict = {}
+        self._cost = 0.0
+        self._s = _Recorder(self)
+        self._solver = None
+
+    # ---- the AcadosChannelSolver calls ----------------------------------------------
+    def set_params(self, stage: int, p) -> None:
+        self._params[stage] = np.array(p, dtype=float)  # an NLP parameter: no rebuild
+
+    def set_x0(self, x0) -> None:
+        self._x0 = np.array(x0, dtype=float)
+
+    def set_constraint(self, stage: int, field: str, value) -> None:
+        self._data[stage][field] = np.array(value, dtype=float)
+        self._solver = None  # baked into the NLP: rebuild on the next solve
+
+    set_matrix = set_constraint
+    set_cost = set_constraint
+
+    def set_iterate(self, X, U) -> None:
+        self._X, self._U = np.array(X, dtype=float), np.array(U, dtype=float)
+
+    def reset_memory(self) -> None:
+        pass
+
+    def get_iterate(self):
+        return self._X.copy(), self._U.copy()
+
+    def get_u0(self) -> np.ndarray:
+        return self._U[0].copy()
+
+    def terminal_slack(self) -> np.ndarray:
+        return self._su_e.copy()
+
+    def stat(self, field: str) -> float:
+        return float(self._stats.get(field, 0.0))
+
+    def cost(self) -> float:
+        return self._cost
+
+    # ---- the NLP -------------------------------------------------------------------
+    def _soft_terms(self, stage: int, x, u, p):
+        """(expressions, lower, upper, soft flags) of every constraint at a stage."""
+        ch, d = self.ch, self._data[stage]
+        terminal = stage == self.N
+        exprs, lo, hi, soft = [], [], [], []
+        if stage > 0 and ch.bx_idx:
+            for j, idx in enumerate(ch.bx_idx):
+                exprs.append(x[idx])
+                lo.append(d.get("lbx", -_INF * np.ones(len(ch.bx_idx)))[j])
+                hi.append(d.get("ubx", _INF * np.ones(len(ch.bx_idx)))[j])
+                soft.append(True)
+        ng = ch.ng_e if terminal else ch.ng
+        if ng:
+            C = d.get("C", np.zeros((ng, self.nx)))
+            g = ca.mtimes(ca.DM(C), x)
+            if not terminal:
+                g = g + ca.mtimes(ca.DM(d.get("D", np.zeros((ng, self.nu)))), u)
+            n_soft = ch.ng_e if terminal else ch.ng_soft
+            for j in range(ng):
+                exprs.append(g[j])
+                lo.append(d.get("lg", -_INF * np.ones(ng))[j])
+                hi.append(d.get("ug", _INF * np.ones(ng))[j])
+                soft.append(j < n_soft)
+        h = ch.fn("h_e")(x, p) if terminal else (ch.fn("h")(x, u, p) if ch.h.shape[0] else None)
+        if h is not None:
+            nh = h.shape[0]
+            soft_idx = ch.h_e_soft if terminal else ch.h_soft
+            for j in range(nh):
+                exprs.append(h[j])
+                lo.append(d.get("lh", -_INF * np.ones(nh))[j])
+                hi.append(d.get("uh", np.ones(nh))[j])
+                soft.append(j in soft_idx)
+        return exprs, lo, hi, soft
+
+    def _build(self):
+        ch, N, nx, nu = self.ch, self.N, self.nx, self.nu
         X = ca.MX.sym("X", nx, N + 1)
         U = ca.MX.sym("U", nu, N)
+        npar = ch.p.shape[0]
+        X0 = ca.MX.sym("x0", nx)
         P = ca.MX.sym("P", npar, N + 1)
-        x0 = ca.MX.sym("x0", nx)
-        ny, ny_e = ch.y.shape[0], ch.y_e.shape[0]
-        W = ca.MX.sym("W", ny, ny)
-        W_e = ca.MX.sym("W_e", ny_e, ny_e)
-        lbx_s = ca.MX.sym("lbx_soft", max(len(ch.bx_idx), 1))
-        nh, nh_e = ch.h.shape[0], ch.h_e.shape[0]
-        uh = ca.MX.sym("uh", nh)
-        uh_e = ca.MX.sym("uh_e", nh_e)
-        lbu = ca.MX.sym("lbu", nu)
-        ubu = ca.MX.sym("ubu", nu)
-        # slack weights: path (L1, L2) per soft constraint, terminal likewise
-        ns = len(ch.h_soft) + len(ch.bx_idx)
-        ns_e = len(ch.h_e_soft) + len(ch.bx_idx)
-        z = ca.MX.sym("z", max(ns, 1))
-        Z = ca.MX.sym("Z", max(ns, 1))
-        z_e = ca.MX.sym("z_e", max(ns_e, 1))
-        Z_e = ca.MX.sym("Z_e", max(ns_e, 1))
-        S = ca.MX.sym("S", max(ns, 1), N + 1) if ns else None
-        S_e = ca.MX.sym("S_e", ns_e) if ns_e else None
-        f, yf, hf = ch.fn("x_next"), ch.fn("y"), ch.fn("h")
-        yef, hef = ch.fn("y_e"), ch.fn("h_e")
+        f, yf, yef = ch.fn("x_next"), ch.fn("y"), ch.fn("y_e")
         J = 0
-        g, lbg, ubg = [X[:, 0] - x0], [np.zeros(nx)], [np.zeros(nx)]
-        hard = [i for i in range(nh) if i not in ch.h_soft]
-        for i in range(N):
-            xi, ui, pi = X[:, i], U[:, i], P[:, i]
-            y = yf(xi, ui, pi)
-            J += 0.5 * ca.mtimes([y.T, W, y])
-            g.append(X[:, i + 1] - f(xi, ui, pi))
-            lbg.append(np.zeros(nx))
-            ubg.append(np.zeros(nx))
-            h = hf(xi, ui, pi)
-            for k in hard:
-                g.append(h[k] - uh[k])
+        g, lbg, ubg = [X[:, 0] - X0], [np.zeros(nx)], [np.zeros(nx)]
+        slacks, slack_cost, self._terminal_slack_idx = [], 0, []
+        for i in range(N + 1):
+            x, p = X[:, i], P[:, i]
+            d = self._data[i]
+            if i < N:
+                u = U[:, i]
+                y = yf(x, u, p)
+                J += 0.5 * ca.mtimes([y.T, ca.DM(d["W"]), y])
+                g.append(X[:, i + 1] - f(x, u, p))
+                lbg.append(np.zeros(nx))
+                ubg.append(np.zeros(nx))
+                g.append(u)
+                lbg.append(d.get("lbu", -_INF * np.ones(nu)))
+                ubg.append(d.get("ubu", _INF * np.ones(nu)))
+            else:
+                u = None
+                y = yef(x, p)
+                J += 0.5 * ca.mtimes([y.T, ca.DM(d["W"]), y])
+            exprs, lo, hi, soft = self._soft_terms(i, x, u, p)
+            k_soft = 0
+            for e, lo_j, hi_j, s_j in zip(exprs, lo, hi, soft, strict=True):
+                if not s_j:
+                    g.append(e)
+                    lbg.append([lo_j])
+                    ubg.append([hi_j])
+                    continue
+                sl, su = ca.MX.sym(f"sl{i}_{k_soft}"), ca.MX.sym(f"su{i}_{k_soft}")
+                slacks += [sl, su]
+                if i == N:
+                    self._terminal_slack_idx.append(len(slacks) - 1)
+                z = {f: d.get(f, np.ones(len(lo)))[k_soft] for f in ("zl", "zu", "Zl", "Zu")}
+                slack_cost += (
+                    z["zl"] * sl + z["zu"] * su + 0.5 * (z["Zl"] * sl**2 + z["Zu"] * su**2)
+                )
+                g.append(e + sl)
+                lbg.append([lo_j])
+                ubg.append([np.inf])
+                g.append(e - su)
                 lbg.append([-np.inf])
-                ubg.append([0.0])
-            soft = [h[k] - uh[k] for k in ch.h_soft]
-            if i > 0:
-                soft += [lbx_s[j] - xi[idx] for j, idx in enumerate(ch.bx_idx)]
-            for j, expr in enumerate(soft):
-                s_ij = S[j, i]
-                g.append(expr - s_ij)
-                lbg.append([-np.inf])
-                ubg.append([0.0])
-                J += z[j] * s_ij + 0.5 * Z[j] * s_ij**2
-            g.append(ui - ubu)
-            lbg.append(-np.inf * np.ones(nu))
-            ubg.append(np.zeros(nu))
-            g.append(lbu - ui)
-            lbg.append(-np.inf * np.ones(nu))
-            ubg.append(np.zeros(nu))
-        xN, pN = X[:, N], P[:, N]
-        y_e = yef(xN, pN)
-        J += 0.5 * ca.mtimes([y_e.T, W_e, y_e])
-        h_e = hef(xN, pN)
-        soft_e = [lbx_s[j] - xN[idx] for j, idx in enumerate(ch.bx_idx)]
-        soft_e += [h_e[k] - uh_e[k] for k in ch.h_e_soft]
-        for j, expr in enumerate(soft_e):
-            g.append(expr - S_e[j])
-            lbg.append([-np.inf])
-            ubg.append([0.0])
-            J += z_e[j] * S_e[j] + 0.5 * Z_e[j] * S_e[j] ** 2
-        dec = [ca.vec(X), ca.vec(U)]
-        if ns:
-            dec.append(ca.vec(S))
-        if ns_e:
-            dec.append(S_e)
-        w = ca.vertcat(*dec)
-        params = ca.vertcat(
-            ca.vec(P), x0, ca.vec(W), ca.vec(W_e), lbx_s, uh, uh_e, lbu, ubu, z, Z, z_e, Z_e
-        )
-        nlp = {"x": w, "f": J, "g": ca.vertcat(*g), "p": params}
-        opts = {"ipopt.print_level": 0, "print_time": 0, "ipopt.tol": tol, "ipopt.max_iter": 500}
-        self._solver = ca.nlpsol("ref", "ipopt", nlp, opts)
-        self._lbg = np.concatenate([np.ravel(a) for a in lbg])
-        self._ubg = np.concatenate([np.ravel(a) for a in ubg])
-        self._n = dict(nx=nx, nu=nu, ns=ns, ns_e=ns_e)
-        self._lbw = -np.inf * np.ones(w.shape[0])
-        if ns or ns_e:  # slacks are nonnegative
-            self._lbw[(N + 1) * nx + N * nu :] = 0.0
-        self._w0 = None
+                ubg.append([hi_j])
+                k_soft += 1
+        S = ca.vertcat(*slacks) if slacks else ca.MX(0, 1)
+        w = ca.vertcat(ca.vec(X), ca.vec(U), S)
+        nlp = {"x": w, "f": J + slack_cost, "g": ca.vertcat(*g), "p": ca.vertcat(X0, ca.vec(P))}
+        opts = {
+            "ipopt.print_level": 0,
+            "print_time": 0,
+            "ipopt.tol": self._tol,
+            "ipopt.max_iter": 1000,
+            "ipopt.sb": "yes",
+        }
+        solver = ca.nlpsol(self.name, "ipopt", nlp, opts)
+        lbg_v = np.concatenate([np.ravel(a) for a in lbg])
+        ubg_v = np.concatenate([np.ravel(a) for a in ubg])
+        lbw = np.full(w.shape[0], -np.inf)
+        lbw[(N + 1) * nx + N * nu :] = 0.0
+        return solver, lbg_v, ubg_v, lbw, S.shape[0]
 
-    def solve(self, x0, P, W, W_e, lbx_soft, uh, uh_e, lbu, ubu, z, Z, z_e, Z_e, guess=None):
-        """P: (N+1, npar) per-stage parameters; weights as in the acados solver."""
-        n, N = self._n, self.N
-        par = np.concatenate(
-            [
-                np.ravel(np.asarray(P).T, order="F"),
-                x0,
-                np.ravel(W, order="F"),
-                np.ravel(W_e, order="F"),
-                _pad(lbx_soft, max(len(self.ch.bx_idx), 1)),
-                uh,
-                uh_e,
-                lbu,
-                ubu,
-                _pad(z, max(n["ns"], 1)),
-                _pad(Z, max(n["ns"], 1)),
-                _pad(z_e, max(n["ns_e"], 1)),
-                _pad(Z_e, max(n["ns_e"], 1)),
-            ]
-        )
-        nw = self._lbw.size
-        w0 = np.zeros(nw) if guess is None else guess
-        if guess is None:
-            w0[: (N + 1) * n["nx"]] = np.tile(x0, N + 1)
-        sol = self._solver(x0=w0, p=par, lbg=self._lbg, ubg=self._ubg, lbx=self._lbw)
+    def solve(self) -> int:
+        """Solve the NLP with the data set so far; 0 on success, else 4."""
+        t0 = time.perf_counter()
+        if self._solver is None:
+            self._solver = self._build()
+        solver, lbg, ubg, lbw, ns = self._solver
+        N, nx, nu = self.N, self.nx, self.nu
+        w0 = np.concatenate([self._X.ravel(), self._U.ravel(), np.zeros(ns)])
+        par = np.concatenate([self._x0, np.concatenate(self._params)])
+        t1 = time.perf_counter()
+        sol = solver(x0=w0, p=par, lbg=lbg, ubg=ubg, lbx=lbw)
+        t2 = time.perf_counter()
         wopt = np.asarray(sol["x"]).ravel()
-        X = wopt[: (N + 1) * n["nx"]].reshape(N + 1, n["nx"])
-        U = wopt[(N + 1) * n["nx"] : (N + 1) * n["nx"] + N * n["nu"]].reshape(N, n["nu"])
-        stats = self._solver.stats()
-        return X, U, float(sol["f"]), stats["return_status"], wopt
-
-
-def _pad(v, size: int) -> np.ndarray:
-    """v as a vector of ``size`` entries (a scalar is repeated; empty becomes zeros)."""
-    v = np.atleast_1d(np.asarray(v, dtype=float))
-    if v.size == 0:
-        return np.zeros(size)
-    return np.broadcast_to(v, (size,)).copy() if v.size == 1 else v
+        self._X = wopt[: (N + 1) * nx].reshape(N + 1, nx)
+        self._U = wopt[(N + 1) * nx : (N + 1) * nx + N * nu].reshape(N, nu)
+        slack = wopt[(N + 1) * nx + N * nu :]
+        if self._terminal_slack_idx:
+            self._su_e[: len(self._terminal_slack_idx)] = slack[self._terminal_slack_idx]
+        self._cost = float(sol["f"])
+        st = solver.stats()
+        self._stats = {"time_tot": t2 - t1, "time_build": t1 - t0, "sqp_iter": st["iter_count"]}
+        ok = st["return_status"] in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+        return 0 if ok else 4

@@ -1,0 +1,235 @@
+"""`iap bench mpc`: the same OCP solved by gmpc, do-mpc (IPOPT) and a naive acados OCP.
+
+The problem: paper-flight with every constraint of (8) active in the run, one sphere
+obstacle on the straight path, dt = 0.05 s, N = 20 and N = 40. For each horizon:
+
+1. the reference closed loop: gmpc's problem solved to convergence by IPOPT at every
+   step (``GmpcController(backend="ipopt")``); its states are *the* trajectory;
+2. every solver is then called at exactly those states, in order (so each warm-starts
+   from its own previous solution), timing the whole ``compute`` call -- the time a
+   flight computer would spend -- on one pinned core;
+3. every solver also flies the closed loop itself; its closed-loop cost
+   sum_k T (N_r + N_t) (the OCP's stage cost along the flown trajectory) is compared
+   with the reference's.
+Prints a table and one JSON line with the ratios.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from iap.analysis.metrics import summarize
+from iap.control.base import OuterController, PlatformState
+from iap.scenario.loader import load_scenario, with_overrides
+from iap.sim.loop import Simulation
+from iap.so3 import E3, matrix_from_quat_wxyz, vee
+
+SOLVERS = ("gmpc", "acados-naive", "do-mpc")
+
+
+def bench_scenario(horizon: int, duration_s: float):
+    """paper-flight with a 1 m sphere just off the straight path, horizon N."""
+    sc = load_scenario("paper-flight")
+    start, goal = np.array(sc.initial.position_m), np.array(sc.target.position_m)
+    centre = 0.5 * (start + goal) + np.array([0.0, 0.15, 0.0])
+    return with_overrides(
+        sc,
+        **{
+            "name": f"bench-mpc-N{horizon}",
+            "duration_s": duration_s,
+            "controller.gmpc.horizon_steps": horizon,
+            "obstacle": [{"center_m": tuple(centre), "radius_m": 1.0}],
+        },
+    )
+
+
+def make_controller(name: str, sim: Simulation, sc) -> OuterController:
+    if name == "gmpc":
+        from iap.control.gmpc.controller import GmpcController
+
+        return GmpcController(sim.model, sim.bounds, sc)
+    if name == "ipopt":
+        from iap.control.gmpc.controller import GmpcController
+
+        return GmpcController(sim.model, sim.bounds, sc, backend="ipopt")
+    if name == "acados-naive":
+        from iap.bench.naive_acados import NaiveAcadosMpc
+
+        return NaiveAcadosMpc(sim.model, sim.bounds, sc)
+    if name == "do-mpc":
+        from iap.bench.dompc import DoMpcController
+
+        return DoMpcController(sim.model, sim.bounds, sc)
+    raise ValueError(f"unknown solver {name!r}")
+
+
+def closed_loop_cost(sc, sim: Simulation, traj: dict) -> float:
+    """sum_k T (N_r + N_t) along a logged closed loop (the OCP's stage cost, eq. 8)."""
+    w, g = sc.controller.gmpc.weights, sc.controller.geometric
+    m, grav, wc = sim.model.mass_total_kg, sim.model.gravity_mps2, sim.model.com_in_mp_m
+    T = 1.0 / sc.controller.rate_hz
+    J = 0.0
+    for k in range(len(traj["t_s"])):
+        R = matrix_from_quat_wxyz([traj[f"q_{c}"][k] for c in "wxyz"])
+        Rd = matrix_from_quat_wxyz([traj[f"qd_{c}"][k] for c in "wxyz"])
+        p = np.array([traj[f"p_{a}_m"][k] for a in "xyz"]) + R @ wc
+        pd = np.array([traj[f"pd_{a}_m"][k] for a in "xyz"]) + Rd @ wc
+        v = np.array([traj[f"v_{a}_mps"][k] for a in "xyz"])
+        om = np.array([traj[f"w_{a}_radps"][k] for a in "xyz"])
+        u = np.array(
+            [traj[f"u_cmd_{s}"][k] for s in ("fx_n", "fy_n", "fz_n", "tx_nm", "ty_nm", "tz_nm")]
+        )
+        Re = Rd.T @ R
+        eR = vee(Re)
+        we = om + g.k1_per_s * eR
+        pe = p - pd
+        ve = v + g.k3_per_s * pe
+        dF = R @ u[:3] + m * grav * E3
+        J += T * (
+            w.q_attitude * (3 - np.trace(Re))
+            + w.q11 * eR @ eR
+            + w.q12 * we @ we
+            + w.r1 * u[3:] @ u[3:]
+            + w.q21 * pe @ pe
+            + w.q22 * ve @ ve
+            + w.r21 * dF @ dF
+        )
+    return float(J)
+
+
+@dataclass
+class SolverResult:
+    name: str
+    times_ms: np.ndarray
+    failures: int
+    closed_loop_cost: float
+    closed_loop_status: str
+
+    def row(self, ref_cost: float) -> dict:
+        t = self.times_ms
+        return {
+            "solver": self.name,
+            "median_ms": float(np.median(t)),
+            "p99_ms": float(np.percentile(t, 99)),
+            "max_ms": float(t.max()),
+            "failures": self.failures,
+            "closed_loop_cost_rel": self.closed_loop_cost / ref_cost - 1.0,
+            "closed_loop_status": self.closed_loop_status,
+        }
+
+
+def _states(sim: Simulation, traj: dict) -> list[tuple[PlatformState, object]]:
+    """(PlatformState, Reference) of every logged step (system COM, as controllers see)."""
+    out = []
+    wc = sim.model.com_in_mp_m
+    for k in range(len(traj["t_s"])):
+        R = matrix_from_quat_wxyz([traj[f"q_{c}"][k] for c in "wxyz"])
+        p = np.array([traj[f"p_{a}_m"][k] for a in "xyz"]) + R @ wc
+        v = np.array([traj[f"v_{a}_mps"][k] for a in "xyz"])
+        w = np.array([traj[f"w_{a}_radps"][k] for a in "xyz"])
+        t = float(traj["t_s"][k])
+        out.append((PlatformState(t, p, v, R, w), sim.reference(t)))
+    return out
+
+
+def _failures(stats: dict | None) -> int:
+    if not stats:
+        return 0
+    f = stats.get("failures", 0)
+    return int(sum(f.values())) if isinstance(f, dict) else int(f)
+
+
+def run_horizon(horizon: int, duration_s: float, solvers=SOLVERS, log=print) -> dict:
+    sc = bench_scenario(horizon, duration_s)
+    log(f"N = {horizon}: reference closed loop (IPOPT to convergence) ...")
+    ref_sim = Simulation(sc)
+    ref_sim.controller = make_controller("ipopt", ref_sim, sc)
+    ref = ref_sim.run()
+    if ref.counters.error:
+        raise RuntimeError(f"reference run failed: {ref.counters.error}")
+    ref_cost = closed_loop_cost(sc, ref_sim, ref.trajectory)
+    states = _states(ref_sim, ref.trajectory)
+    results = {}
+    for name in solvers:
+        log(f"N = {horizon}: {name} along the reference trajectory ...")
+        sim = Simulation(sc)
+        ctrl = make_controller(name, sim, sc)
+        ctrl.reset()
+        times = []
+        for ps, r in states:
+            t0 = time.perf_counter()
+            ctrl.compute(ps, r)
+            times.append((time.perf_counter() - t0) * 1e3)
+        fails = _failures(ctrl.stats())
+        log(f"N = {horizon}: {name} in closed loop ...")
+        sim.controller = make_controller(name, sim, sc)
+        res = sim.run()
+        status = summarize(res, sim.model, sim.bounds)["status"]
+        results[name] = SolverResult(
+            name, np.array(times[1:]), fails, closed_loop_cost(sc, sim, res.trajectory), status
+        )
+    rows = [results[n].row(ref_cost) for n in solvers]
+    return {"horizon": horizon, "reference_cost": ref_cost, "rows": rows}
+
+
+def pin_one_core() -> int | None:
+    """Run on one core (the goals are per core); returns the core or None."""
+    try:
+        cpu = sorted(os.sched_getaffinity(0))[-1]
+        os.sched_setaffinity(0, {cpu})
+        return cpu
+    except (AttributeError, OSError):
+        return None
+
+
+def summary_line(per_horizon: list[dict]) -> dict:
+    out = {"benchmark": "mpc", "unit": "ms"}
+    for h in per_horizon:
+        rows = {r["solver"]: r for r in h["rows"]}
+        g = rows.get("gmpc")
+        key = f"N{h['horizon']}"
+        out[key] = {
+            n: {k: r[k] for k in ("median_ms", "p99_ms", "max_ms", "failures")}
+            | {"cost_rel": r["closed_loop_cost_rel"]}
+            for n, r in rows.items()
+        }
+        if g:
+            for other in ("do-mpc", "acados-naive"):
+                if other in rows:
+                    out[key][f"speedup_vs_{other}"] = rows[other]["median_ms"] / g["median_ms"]
+    return out
+
+
+def format_table(per_horizon: list[dict]) -> str:
+    lines = [
+        f"{'N':>3} {'solver':<13} {'median ms':>10} {'p99 ms':>9} {'max ms':>9} "
+        f"{'fail':>5} {'cost vs conv.':>14} {'closed loop':>12}"
+    ]
+    for h in per_horizon:
+        for r in h["rows"]:
+            rel = 100 * r["closed_loop_cost_rel"]
+            lines.append(
+                f"{h['horizon']:>3} {r['solver']:<13} {r['median_ms']:>10.3f} {r['p99_ms']:>9.3f} "
+                f"{r['max_ms']:>9.3f} {r['failures']:>5d} {rel:>+13.3f}% "
+                f"{r['closed_loop_status']:>12}"
+            )
+    return "\n".join(lines)
+
+
+def main(horizons=(20, 40), duration_s: float = 10.0, solvers=SOLVERS, log=print) -> dict:
+    cpu = pin_one_core()
+    log(f"pinned to core {cpu}" if cpu is not None else "could not pin to one core")
+    per_h = [run_horizon(h, duration_s, solvers, log) for h in horizons]
+    print(format_table(per_h))
+    line = summary_line(per_h)
+    print(json.dumps(line))
+    return line
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()
