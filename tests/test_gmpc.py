@@ -278,3 +278,19 @@ def test_generated_code_is_cached_per_shape():
 
     source_tree = Path(iap.__file__).resolve().parents[2]
     assert source_tree not in cache_root().resolve().parents  # outside the source tree
+
+
+def test_real_time_iteration_tracks_the_converged_solution():
+    """One SQP-RTI step per control period gives (almost) IPOPT's converged solution of
+    the identical problem: the closed loops agree to well below a newton."""
+    from iap.control.gmpc.controller import GmpcController
+
+    sc = with_overrides(load_scenario("paper-flight"), **{"duration_s": 1.0})
+    rti = Simulation(sc).run().trajectory
+    sim = Simulation(sc)
+    sim.controller = GmpcController(sim.model, sim.bounds, sc, backend="ipopt")
+    conv = sim.run()
+    assert conv.controller_stats["failures"] == {"status": 0, "nan": 0, "timeout": 0}
+    cols = [f"u_cmd_{s}" for s in ("fx_n", "fy_n", "fz_n", "tx_nm", "ty_nm", "tz_nm")]
+    diff = max(np.abs(rti[c] - conv.trajectory[c]).max() for c in cols)
+    assert diff < 0.05

@@ -50,7 +50,7 @@ def shape_key(ch: ChannelOcp, horizon: int, tag: str) -> str:
     return f"iap_{ch.name}_{h.hexdigest()[:12]}"
 
 
-def _acados_ocp(ch: ChannelOcp, horizon: int, name: str, export_dir: Path):
+def _acados_ocp(ch: ChannelOcp, horizon: int, name: str, export_dir: Path, hpipm_mode: str):
     at = acados_template()
     ocp = at.AcadosOcp()
     model = at.AcadosModel()
@@ -121,7 +121,7 @@ def _acados_ocp(ch: ChannelOcp, horizon: int, name: str, export_dir: Path):
     o.qp_solver_cond_N = horizon
     o.qp_solver_iter_max = 50
     o.qp_solver_warm_start = 1
-    o.hpipm_mode = "ROBUST"
+    o.hpipm_mode = hpipm_mode
     o.print_level = 0
     o.ext_fun_compile_flags = "-O2"
     ocp.code_export_directory = str(export_dir / "c_generated_code")
@@ -131,10 +131,10 @@ def _acados_ocp(ch: ChannelOcp, horizon: int, name: str, export_dir: Path):
 class AcadosChannelSolver:
     """A loaded solver for one channel with a fast ctypes hot path."""
 
-    def __init__(self, ch: ChannelOcp, horizon: int, tag: str):
+    def __init__(self, ch: ChannelOcp, horizon: int, tag: str, hpipm_mode: str = "SPEED"):
         self.ch, self.N = ch, horizon
         self.nx, self.nu = ch.x.shape[0], ch.u.shape[0]
-        self.name = shape_key(ch, horizon, tag)
+        self.name = shape_key(ch, horizon, f"{tag}|{hpipm_mode}")
         root = cache_root()
         root.mkdir(parents=True, exist_ok=True)
         export = root / self.name
@@ -150,14 +150,14 @@ class AcadosChannelSolver:
             if not done.exists():
                 t0 = time.perf_counter()
                 export.mkdir(parents=True, exist_ok=True)
-                ocp = _acados_ocp(ch, horizon, self.name, export)
+                ocp = _acados_ocp(ch, horizon, self.name, export, hpipm_mode)
                 with contextlib.redirect_stdout(sink), _quiet_fds():
                     solver = at.AcadosOcpSolver(ocp, json_file=str(json_file), verbose=False)
                 self.build_time_s = time.perf_counter() - t0
                 self.built_now = True
                 done.write_text(json.dumps({"build_time_s": self.build_time_s}))
             else:
-                ocp = _acados_ocp(ch, horizon, self.name, export)
+                ocp = _acados_ocp(ch, horizon, self.name, export, hpipm_mode)
                 with contextlib.redirect_stdout(sink):
                     solver = at.AcadosOcpSolver(
                         ocp, json_file=str(json_file), build=False, generate=False, verbose=False
@@ -272,3 +272,113 @@ def _quiet_fds():
         os.dup2(saved[1], 2)
         for fd in (*saved, devnull):
             os.close(fd)
+
+
+class _Both:
+    """The stock-API object of a failover pair: set-up calls go to both solvers."""
+
+    def __init__(self, a, b):
+        self._a, self._b = a, b
+
+    def cost_set(self, *args) -> None:
+        self._a.cost_set(*args)
+        self._b.cost_set(*args)
+
+    def constraints_set(self, *args) -> None:
+        self._a.constraints_set(*args)
+        self._b.constraints_set(*args)
+
+    def get_stats(self, field):
+        return self._a.get_stats(field)
+
+    def get_cost(self):
+        return self._a.get_cost()
+
+
+class FailoverChannelSolver:
+    """HPIPM in its fast mode, with a twin in its robust mode for the rare QP it fails.
+
+    Hot-path calls go to the fast solver and are remembered; when its QP fails (HPIPM
+    in "SPEED" mode occasionally returns NaN on a badly conditioned step), the same
+    data and initial guess are replayed into the "ROBUST" twin, which solves the step,
+    and the fast solver continues from the twin's solution.
+    """
+
+    def __init__(self, ch: ChannelOcp, horizon: int, tag: str):
+        self.fast = AcadosChannelSolver(ch, horizon, tag, "SPEED")
+        self.safe = AcadosChannelSolver(ch, horizon, tag, "ROBUST")
+        self.ch, self.N, self.nx, self.nu = ch, horizon, self.fast.nx, self.fast.nu
+        self.name = self.fast.name
+        self.build_time_s = self.fast.build_time_s + self.safe.build_time_s
+        self.built_now = self.fast.built_now or self.safe.built_now
+        self._s = _Both(self.fast._s, self.safe._s)
+        self._calls: dict = {}
+        self._guess = None
+        self._active = self.fast
+        self.failovers = 0
+
+    def set_params(self, stage, p):
+        self._calls[("set_params", stage, "")] = np.array(p, dtype=float)
+        self.fast.set_params(stage, p)
+
+    def set_x0(self, x0):
+        self._calls[("set_x0", 0, "")] = np.array(x0, dtype=float)
+        self.fast.set_x0(x0)
+
+    def set_constraint(self, stage, field, value):
+        self._calls[("set_constraint", stage, field)] = np.array(value, dtype=float)
+        self.fast.set_constraint(stage, field, value)
+
+    def set_matrix(self, stage, field, value):
+        self._calls[("set_matrix", stage, field)] = np.array(value, dtype=float)
+        self.fast.set_matrix(stage, field, value)
+
+    def set_cost(self, stage, field, value):
+        self._calls[("set_cost", stage, field)] = np.array(value, dtype=float)
+        self.fast.set_cost(stage, field, value)
+
+    def set_iterate(self, X, U):
+        self._guess = (np.array(X, dtype=float), np.array(U, dtype=float))
+        self.fast.set_iterate(X, U)
+
+    def reset_memory(self):
+        self.fast.reset_memory()
+        self.safe.reset_memory()
+
+    def solve(self) -> int:
+        self._active = self.fast
+        status = self.fast.solve()
+        if status in (0, 2):
+            return status
+        self.failovers += 1
+        for (method, stage, field), value in self._calls.items():
+            fn = getattr(self.safe, method)
+            if method == "set_params":
+                fn(stage, value)
+            elif method == "set_x0":
+                fn(value)
+            else:
+                fn(stage, field, value)
+        if self._guess is not None:
+            self.safe.set_iterate(*self._guess)
+        status = self.safe.solve()
+        if status in (0, 2):
+            self._active = self.safe
+            self.fast.reset_memory()
+            self.fast.set_iterate(*self.safe.get_iterate())
+        return status
+
+    def get_iterate(self):
+        return self._active.get_iterate()
+
+    def get_u0(self):
+        return self._active.get_u0()
+
+    def terminal_slack(self):
+        return self._active.terminal_slack()
+
+    def stat(self, field):
+        return self._active.stat(field)
+
+    def cost(self):
+        return self._active.cost()

@@ -27,7 +27,11 @@ import numpy as np
 
 from iap.control.base import ControlOutput, OuterController, PlatformState, Reference
 from iap.control.geometric import attitude_terminal_law, position_terminal_law
-from iap.control.gmpc.acados_solver import H_LOWER, AcadosChannelSolver
+from iap.control.gmpc.acados_solver import (
+    H_LOWER,
+    AcadosChannelSolver,
+    FailoverChannelSolver,
+)
 from iap.control.gmpc.ipopt_solver import IpoptChannelSolver
 from iap.control.gmpc.plan import PlanLimits, terminal_sets
 from iap.control.gmpc.polytope import ball_polytope, disc_polygon
@@ -89,7 +93,7 @@ class GmpcController(OuterController):
         self.trans_ocp = translational_ocp(len(self.obstacles), self.frame)
         self._terminal_sets(scenario)
         t0 = time.perf_counter()
-        solver_cls = AcadosChannelSolver if backend == "acados" else IpoptChannelSolver
+        solver_cls = FailoverChannelSolver if backend == "acados" else IpoptChannelSolver
         self.backend = backend
         self.rot = solver_cls(self.rot_ocp, self.N, "rot")
         self.trans = solver_cls(
@@ -415,7 +419,7 @@ class GmpcController(OuterController):
     def stats(self) -> dict:
         ts = np.array(self._solve_times[1:] or self._solve_times) * 1e3
         return {
-            "solver": "acados SQP-RTI (Gauss-Newton), HPIPM, code-generated"
+            "solver": "acados SQP-RTI (Gauss-Newton), HPIPM (speed mode, robust on failure)"
             if self.backend == "acados"
             else "IPOPT to convergence (reference)",
             "horizon_steps": self.N,
@@ -428,7 +432,8 @@ class GmpcController(OuterController):
             "time_budget_ms": self.budget_s * 1e3,
             "time_budget_enforced": self.cfg.enforce_time_budget,
             "over_budget_steps": self._over_budget,
-            "qp_retries": self._retries,  # failed QPs that succeeded on a cold retry
+            "qp_failovers": getattr(self.rot, "failovers", 0) + getattr(self.trans, "failovers", 0),
+            "qp_retries": self._retries,  # failed QPs retried from a cold QP solver
             "failures": dict(self._failures),
             "fallback_shifted_steps": self._fallbacks[FALLBACK_SHIFTED],
             "fallback_terminal_law_steps": self._fallbacks[FALLBACK_TERMINAL_LAW],
