@@ -259,7 +259,8 @@ def test_failed_solve_uses_the_shifted_previous_solution(monkeypatch):
 
 
 def test_track_6d_tracks_position_and_attitude_independently(tmp_path):
-    s = run_to_dir(load_scenario("track-6d"), tmp_path, plots=False)
+    sc = with_overrides(load_scenario("track-6d"), **{"duration_s": 24.0})  # ramp + one lap
+    s = run_to_dir(sc, tmp_path, plots=False)
     assert s["status"] == "converged"
     assert s["tracking_rms_position_m"] < 0.1
     assert s["tracking_rms_attitude_deg"] < 2.0

@@ -39,6 +39,7 @@ class ReferenceTrajectory:
         self.w_c = np.asarray(com_in_mp_m, dtype=float)
         self.spec = tgt.trajectory
         self.is_constant = self.spec is None
+        self._memo: dict[int, Reference] = {}
         if self.spec is not None and self.spec.kind == "waypoints":
             wps = self.spec.waypoints
             t = np.array([w.t_s for w in wps])
@@ -79,7 +80,19 @@ class ReferenceTrajectory:
         return vee(R.T @ (R_p - R_m)) / (2 * _H)
 
     def at(self, t_s: float) -> Reference:
-        """The COM reference (p, R, v, a, body rate, its derivative) at t_s."""
+        """The COM reference (p, R, v, a, body rate, its derivative) at t_s.
+
+        Memoised on t_s rounded to 1 us: an MPC asks for every horizon node at several
+        consecutive steps."""
+        key = round(t_s * 1e6)
+        ref = self._memo.get(key)
+        if ref is None:
+            if len(self._memo) > 20000:
+                self._memo.clear()
+            ref = self._memo[key] = self._at(t_s)
+        return ref
+
+    def _at(self, t_s: float) -> Reference:
         c, R = self._com(t_s)
         if self.is_constant:
             return Reference(p_m=c, R=R)
