@@ -93,27 +93,33 @@ class GeometricController(OuterController):
         self._speed_cap = speed_max_mps if gains.saturate_velocity else None
 
     def compute(self, state: PlatformState, ref: Reference) -> ControlOutput:
-        g = self.gains
-        F0 = position_terminal_law(
-            state.p_m,
-            state.v_mps,
-            state.R,
-            ref,
-            self.model.mass_total_kg,
-            self.model.gravity_mps2,
-            g.k3_per_s,
-            g.k4_per_s,
-            self._speed_cap,
-        )
-        tau0 = attitude_terminal_law(
-            state.R,
-            state.w_radps,
-            ref.R,
-            self._M_t,
-            g.k1_per_s,
-            g.k2_per_s,
-            ref.w_radps,
-            ref.dw_radps2,
-        )
-        u = np.concatenate([F0, tau0])
+        u = terminal_wrench(state, ref, self.model, self.gains, self._speed_cap)
         return ControlOutput(self.bounds.project(u, state.R), u)
+
+
+def terminal_wrench(
+    state: PlatformState, ref: Reference, model: PlatformModel, gains, speed_cap_mps
+) -> np.ndarray:
+    """u0 = (F0, tau0) of the terminal laws (13)-(14) and (9)-(10), body frame, unclipped."""
+    F0 = position_terminal_law(
+        state.p_m,
+        state.v_mps,
+        state.R,
+        ref,
+        model.mass_total_kg,
+        model.gravity_mps2,
+        gains.k3_per_s,
+        gains.k4_per_s,
+        speed_cap_mps,
+    )
+    tau0 = attitude_terminal_law(
+        state.R,
+        state.w_radps,
+        ref.R,
+        model.inertia_total_kgm2,
+        gains.k1_per_s,
+        gains.k2_per_s,
+        ref.w_radps,
+        ref.dw_radps2,
+    )
+    return np.concatenate([F0, tau0])

@@ -318,11 +318,11 @@ class FailoverChannelSolver:
         self.failovers = 0
 
     def set_params(self, stage, p):
-        self._calls[("set_params", stage, "")] = np.array(p, dtype=float)
+        self._calls[("set_params", stage, "")] = p
         self.fast.set_params(stage, p)
 
     def set_x0(self, x0):
-        self._calls[("set_x0", 0, "")] = np.array(x0, dtype=float)
+        self._calls[("set_x0", 0, "")] = x0
         self.fast.set_x0(x0)
 
     def set_constraint(self, stage, field, value):
@@ -338,7 +338,7 @@ class FailoverChannelSolver:
         self.fast.set_cost(stage, field, value)
 
     def set_iterate(self, X, U):
-        self._guess = (np.array(X, dtype=float), np.array(U, dtype=float))
+        self._guess = (X, U)  # the caller hands over fresh arrays
         self.fast.set_iterate(X, U)
 
     def reset_memory(self):

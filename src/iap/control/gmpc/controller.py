@@ -26,7 +26,7 @@ import time
 import numpy as np
 
 from iap.control.base import ControlOutput, OuterController, PlatformState, Reference
-from iap.control.geometric import attitude_terminal_law, position_terminal_law
+from iap.control.geometric import terminal_wrench
 from iap.control.gmpc.acados_solver import (
     H_LOWER,
     AcadosChannelSolver,
@@ -275,29 +275,7 @@ class GmpcController(OuterController):
         return X_rot, U_rot, X_trans, U_trans
 
     def _terminal_law(self, state: PlatformState, ref: Reference) -> np.ndarray:
-        g = self.gains
-        F0 = position_terminal_law(
-            state.p_m,
-            state.v_mps,
-            state.R,
-            ref,
-            self.m,
-            self.g,
-            g.k3_per_s,
-            g.k4_per_s,
-            self.v_plan,
-        )
-        tau0 = attitude_terminal_law(
-            state.R,
-            state.w_radps,
-            ref.R,
-            self.M,
-            g.k1_per_s,
-            g.k2_per_s,
-            ref.w_radps,
-            ref.dw_radps2,
-        )
-        return np.concatenate([F0, tau0])
+        return terminal_wrench(state, ref, self.model, self.gains, self.v_plan)
 
     def compute(self, state: PlatformState, ref: Reference) -> ControlOutput:
         t = state.t_s
@@ -380,6 +358,8 @@ class GmpcController(OuterController):
         return status
 
     def _iterate(self, solver: AcadosChannelSolver, iters: int) -> int:
+        if iters == 1:  # the real-time step: one SQP-RTI iteration
+            return solver.solve()
         status = 0
         u_prev = solver.get_u0()
         for _ in range(iters):
