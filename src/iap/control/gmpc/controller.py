@@ -411,7 +411,7 @@ class GmpcController(OuterController):
             "solve_time_ms_max": float(ts.max()) if ts.size else None,
             "time_budget_ms": self.budget_s * 1e3,
             "time_budget_enforced": self.cfg.enforce_time_budget,
-            "over_budget_steps": self._over_budget,
+            "solves_over_time_budget": self._over_budget,  # wall-clock: varies run to run
             "qp_failovers": getattr(self.rot, "failovers", 0) + getattr(self.trans, "failovers", 0),
             "qp_retries": self._retries,  # failed QPs retried from a cold QP solver
             "failures": dict(self._failures),
