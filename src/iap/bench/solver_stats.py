@@ -1,0 +1,24 @@
+"""Solver statistics of the benchmark's comparison controllers (summary.json ``solver``)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def solve_time_stats(
+    solver: str, times_s: list[float], failures: int, horizon: int, step_s: float, setup_s: float
+) -> dict:
+    """Counts and solve times in ms; the first solve (cold, to convergence) apart."""
+    ts = np.array(times_s[1:] or times_s) * 1e3
+    return {
+        "solver": solver,
+        "horizon_steps": horizon,
+        "step_s": step_s,
+        "solves": len(times_s),
+        "first_solve_ms": times_s[0] * 1e3 if times_s else None,
+        "solve_time_ms_median": float(np.median(ts)) if ts.size else None,
+        "solve_time_ms_p99": float(np.percentile(ts, 99)) if ts.size else None,
+        "solve_time_ms_max": float(ts.max()) if ts.size else None,
+        "failures": failures,
+        "setup_time_s": setup_s,
+    }
