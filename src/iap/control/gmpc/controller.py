@@ -47,7 +47,7 @@ from iap.control.gmpc.problem import (
 from iap.model.platform import PlatformModel
 from iap.model.wrench_set import WrenchBounds
 from iap.sim.reference import ReferenceTrajectory
-from iap.so3 import E3
+from iap.so3 import E3, exp_so3
 
 SLACK_TOL = 1e-6  # a terminal slack below this counts as "held exactly"
 FALLBACK_NONE, FALLBACK_SHIFTED, FALLBACK_TERMINAL_LAW = 0, 1, 2
@@ -239,9 +239,25 @@ class GmpcController(OuterController):
         overridden = not (
             np.allclose(own.p_m, ref.p_m, atol=1e-9) and np.allclose(own.R, ref.R, atol=1e-9)
         )
-        if overridden or self.reference.is_constant:
+        if self.reference.is_constant and not overridden:
             return [ref] * (self.N + 1)
+        if overridden:  # e.g. a ground station's target: extrapolate it with its rates
+            return [self._extrapolate(ref, i * self.dt) for i in range(self.N + 1)]
         return [self.reference.at(t + i * self.dt) for i in range(self.N + 1)]
+
+    @staticmethod
+    def _extrapolate(ref: Reference, tau_s: float) -> Reference:
+        """ref moved on by tau_s at its own velocity, acceleration and body rate."""
+        if tau_s == 0.0 or not (np.any(ref.v_mps) or np.any(ref.a_mps2) or np.any(ref.w_radps)):
+            return ref
+        return Reference(
+            p_m=ref.p_m + ref.v_mps * tau_s + 0.5 * ref.a_mps2 * tau_s**2,
+            R=ref.R @ exp_so3(ref.w_radps * tau_s),
+            v_mps=ref.v_mps + ref.a_mps2 * tau_s,
+            a_mps2=ref.a_mps2,
+            w_radps=ref.w_radps,
+            dw_radps2=ref.dw_radps2,
+        )
 
     def _trans_params(self, r: Reference, R_body: np.ndarray | None = None) -> np.ndarray:
         extra = {} if R_body is None else {"R_body": R_body}
@@ -257,7 +273,10 @@ class GmpcController(OuterController):
     def _set_params(self, t: float, refs: list[Reference], X_rot: np.ndarray | None) -> None:
         lr = self.rot_ocp.layout
         body = self.frame == "body"
-        key = (refs[0].p_m.tobytes(), refs[0].R.tobytes(), len(refs))
+        r0 = refs[0]
+        key = tuple(
+            np.asarray(a).tobytes() for a in (r0.p_m, r0.R, r0.v_mps, r0.a_mps2, r0.w_radps)
+        )
         if not body and self.reference.is_constant and key == self._last_ref_key:
             self.trans.set_params(0, self._trans_params(refs[0]))  # only F_prev changed
             return
