@@ -4,7 +4,8 @@ The run is rebuilt from the campaign folder alone (campaign.json: base scenario,
 groups, --vary; :func:`iap.campaign.sampling.build_run`) and flown through
 :func:`iap.sim.runner.run_to_dir`. Every deterministic summary field is compared for
 exact equality with the recorded row; wall-clock fields (wall time, real-time factor,
-solver timings) are not deterministic and are skipped.
+solver timings) are not deterministic and are skipped. Exactness needs the same code:
+campaign.json records a fingerprint of the iap source, and a replay says when it differs.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from iap.campaign.report import load_rows
-from iap.campaign.runner import SOLVER_PREFIX, flatten_summary, load_campaign
+from iap.campaign.runner import SOLVER_PREFIX, code_fingerprint, flatten_summary, load_campaign
 from iap.campaign.sampling import build_run
 from iap.errors import ScenarioError
 from iap.sim.runner import run_to_dir
@@ -44,6 +45,7 @@ class Replay:
     recorded: dict | None  # the campaign's row (None if the run was never recorded)
     compared: list[str]
     mismatches: dict[str, tuple[Any, Any]]  # field -> (recorded, replayed)
+    code_changed: bool = False  # the iap source differs from the campaign's
 
 
 def replay_run(campaign_dir: Path, index: int, out_dir: Path, *, plots: bool = True) -> Replay:
@@ -63,4 +65,5 @@ def replay_run(campaign_dir: Path, index: int, out_dir: Path, *, plots: bool = T
             compared.append(key)
             if not _same(recorded.get(key), value):
                 mismatches[key] = (recorded.get(key), value)
-    return Replay(index, Path(out_dir), summary, recorded, compared, mismatches)
+    changed = bool(camp.code) and camp.code != code_fingerprint()
+    return Replay(index, Path(out_dir), summary, recorded, compared, mismatches, changed)

@@ -164,6 +164,8 @@ def _hist(ax, x: np.ndarray, title: str, log: bool = False, vline: float | None 
     if len(x):
         bins = np.geomspace(x.min(), max(x.max(), x.min() * 10), 30) if log else 30
         ax.hist(x, bins=bins, color="tab:blue", alpha=0.8)
+    else:
+        ax.text(0.5, 0.5, "no runs", ha="center", va="center", transform=ax.transAxes)
     if log:
         ax.set_xscale("log")
     if vline is not None:

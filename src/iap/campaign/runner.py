@@ -95,6 +95,21 @@ def error_fields(message: str, tb: str = "") -> dict[str, Any]:
 # ---- the campaign folder ---------------------------------------------------------------
 
 
+def code_fingerprint() -> str:
+    """sha256 of the installed iap package's source (.py, .toml): a replay is exact only
+    with the code the campaign ran."""
+    import hashlib
+
+    import iap
+
+    root = Path(iap.__file__).parent
+    h = hashlib.sha256()
+    for f in sorted(root.rglob("*")):
+        if f.suffix in (".py", ".toml") and "__pycache__" not in f.parts:
+            h.update(str(f.relative_to(root)).encode() + b"\0" + f.read_bytes())
+    return h.hexdigest()[:16]
+
+
 @dataclass(frozen=True)
 class Campaign:
     dir: Path
@@ -102,6 +117,7 @@ class Campaign:
     n_runs: int
     controller: str
     scenario_name: str
+    code: str = ""  # code_fingerprint() of the last session that ran it
 
     def to_json(self) -> dict:
         return {
@@ -109,6 +125,7 @@ class Campaign:
             "scenario": self.scenario_name,
             "controller": self.controller,
             "n_runs": self.n_runs,
+            "code": self.code,
             "spec": self.spec.to_json(),
         }
 
@@ -124,6 +141,7 @@ def load_campaign(campaign_dir: Path) -> Campaign:
         int(d["n_runs"]),
         d["controller"],
         d["scenario"],
+        d.get("code", ""),
     )
 
 
@@ -131,7 +149,8 @@ def prepare(campaign_dir: Path, spec: CampaignSpec, n_runs: int, resume: bool) -
     """Create the campaign folder, or check that a resumed one is the same campaign."""
     campaign_dir = Path(campaign_dir)
     base = spec.base
-    new = Campaign(campaign_dir, spec, n_runs, base["controller"]["kind"], base["name"])
+    code = code_fingerprint()
+    new = Campaign(campaign_dir, spec, n_runs, base["controller"]["kind"], base["name"], code)
     path = campaign_dir / CAMPAIGN_FILE
     if path.is_file():
         if not resume:
@@ -147,7 +166,14 @@ def prepare(campaign_dir: Path, spec: CampaignSpec, n_runs: int, resume: bool) -
                 "different settings",
             )
         n_runs = max(n_runs, old.n_runs)
-        new = Campaign(campaign_dir, spec, n_runs, new.controller, new.scenario_name)
+        new = Campaign(campaign_dir, spec, n_runs, new.controller, new.scenario_name, code)
+        if old.code and old.code != code:
+            logging.getLogger(__name__).warning(
+                "the code changed since this campaign started (%s -> %s): runs recorded "
+                "before and after may differ in round-off",
+                old.code,
+                code,
+            )
     campaign_dir.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp")
     tmp.write_text(json.dumps(new.to_json(), indent=2) + "\n")

@@ -38,6 +38,11 @@ def replay(
     if r.recorded is None:
         console.print(f"run {index} is not recorded in the campaign yet: nothing to compare")
         return
+    if r.code_changed:
+        console.print(
+            "note: the iap source changed since the campaign ran; exact equality is only "
+            "expected with the same code"
+        )
     if r.mismatches:
         for key, (old, new) in r.mismatches.items():
             console.print(f"  {key}: recorded {old!r}, replayed {new!r}")

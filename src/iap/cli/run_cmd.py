@@ -8,19 +8,30 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
+from iap.errors import ScenarioError
 from iap.scenario.loader import load_scenario, with_overrides
 from iap.sim.runner import run_to_dir
 
 
 def run(
-    scenario: str = typer.Argument(..., help="Built-in scenario name or a TOML file."),
+    scenario: str | None = typer.Argument(None, help="Built-in scenario name or a TOML file."),
     controller: str | None = typer.Option(None, "--controller", help="Outer controller kind."),
     out: Path | None = typer.Option(None, "--out", help="Output folder (default runs/NAME-KIND)."),
     duration: float | None = typer.Option(None, "--duration", help="Override duration_s (s)."),
     seed: int | None = typer.Option(None, "--seed", help="Override simulation.seed."),
     no_plots: bool = typer.Option(False, "--no-plots", help="Skip figures and report.html."),
+    from_campaign: Path | None = typer.Option(
+        None, "--from-campaign", help="Replay a run of the campaign in this folder."
+    ),
+    index: int | None = typer.Option(None, "--index", help="Run index to replay."),
 ) -> None:
     """Fly a scenario in the full simulator and write its report."""
+    if from_campaign is not None or index is not None:
+        from iap.cli.replay import replay
+
+        return replay(scenario, from_campaign, index, out, no_plots)
+    if scenario is None:
+        raise ScenarioError("SCENARIO", "a built-in scenario name or a TOML file", None)
     sc = load_scenario(scenario)
     overrides = {}
     if controller is not None:
