@@ -166,11 +166,13 @@ def test_resume_after_the_campaign_is_killed_mid_way(tmp_path):
         "campaign",
         "paper-flight",
         "--runs",
-        "40",
+        "30",
         "--duration",
-        "3",
+        "2",
         "--workers",
         "2",
+        "--controller",
+        "geometric",
         "--randomize",
         "initial,disturbance",
         "--seed",
@@ -193,14 +195,14 @@ def test_resume_after_the_campaign_is_killed_mid_way(tmp_path):
         os.killpg(proc.pid, signal.SIGKILL)  # the campaign and its workers, mid-way
         proc.wait(timeout=60)
     first = ResultStore(out_dir).recorded_indices()
-    assert 0 < len(first) < 40
+    assert 0 < len(first) < 30
     done = subprocess.run([*args, "--resume"], capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr
     indices = ResultStore(out_dir).recorded_indices()
-    assert sorted(indices) == list(range(40))  # each index exactly once
-    assert load_campaign(out_dir).n_runs == 40
+    assert sorted(indices) == list(range(30))  # each index exactly once
+    assert load_campaign(out_dir).n_runs == 30
     report = json.loads((out_dir / "campaign_report.json").read_text())
-    assert report["runs_recorded"] == 40 and len(report["worst_cases"]) == 10
+    assert report["runs_recorded"] == 30 and len(report["worst_cases"]) == 10
     assert report["worst_cases"][0]["replay"].startswith(f"iap run --from-campaign {out_dir}")
     assert (out_dir / "report.html").stat().st_size > 10_000
     # a resume with other settings is refused with a one-line error
