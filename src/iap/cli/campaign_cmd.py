@@ -11,7 +11,7 @@ from rich.table import Table
 
 from iap.campaign.sampling import CampaignSpec, check_fields, parse_groups, parse_vary
 from iap.errors import ScenarioError
-from iap.scenario.loader import load_scenario, with_overrides
+from iap.scenario.loader import load_with_options
 
 
 def campaign(
@@ -53,14 +53,7 @@ def campaign(
         raise ScenarioError("--seed", "a non-negative integer", seed)
     if workers is not None and workers < 1:
         raise ScenarioError("--workers", "at least 1 worker", workers)
-    sc = load_scenario(scenario)
-    overrides = {}
-    if controller is not None:
-        overrides["controller.kind"] = controller
-    if duration is not None:
-        overrides["duration_s"] = duration
-    if overrides:
-        sc = with_overrides(sc, **overrides)
+    sc = load_with_options(scenario, controller=controller, duration_s=duration)
     vary_specs = parse_vary(vary)
     check_fields(sc, vary_specs)
     spec = CampaignSpec(sc.model_dump(mode="json"), seed, parse_groups(randomize), vary_specs)

@@ -10,7 +10,7 @@ from rich.table import Table
 
 from iap.analysis.compare import comparison_table, parse_controllers, run_comparison
 from iap.control.registry import CONTROLLER_KINDS
-from iap.scenario.loader import load_scenario, with_overrides
+from iap.scenario.loader import load_with_options
 
 
 def compare(
@@ -27,14 +27,7 @@ def compare(
 ) -> None:
     """Fly one scenario with several controllers: table, overlaid plots, report.html."""
     kinds = parse_controllers(controllers)
-    sc = load_scenario(scenario)
-    overrides = {}
-    if duration is not None:
-        overrides["duration_s"] = duration
-    if seed is not None:
-        overrides["simulation.seed"] = seed
-    if overrides:
-        sc = with_overrides(sc, **overrides)
+    sc = load_with_options(scenario, duration_s=duration, seed=seed)
     out_dir = out or Path("runs") / f"{sc.name}-compare"
     console = Console(stderr=True)
 

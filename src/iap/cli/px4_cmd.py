@@ -14,7 +14,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from iap.scenario.loader import load_scenario, with_overrides
+from iap.scenario.loader import load_with_options
 
 
 def _split(values: list[str] | None) -> list[str]:
@@ -122,14 +122,7 @@ def px4_bridge(
     from iap.px4.bridge import LinkSpec
     from iap.px4.run import check_inputs, run_bridge
 
-    sc = load_scenario(scenario)
-    overrides = {}
-    if controller is not None:
-        overrides["controller.kind"] = controller
-    if duration is not None:
-        overrides["duration_s"] = duration
-    if overrides:
-        sc = with_overrides(sc, **overrides)
+    sc = load_with_options(scenario, controller=controller, duration_s=duration)
     urls = _split_links(links)
     n = len(urls)
     ids = _ints(sysids, n, "--sysids", list(range(1, n + 1)))

@@ -9,7 +9,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
 from iap.errors import ScenarioError
-from iap.scenario.loader import load_scenario, with_overrides
+from iap.scenario.loader import load_with_options
 from iap.sim.runner import run_to_dir
 
 
@@ -32,16 +32,7 @@ def run(
         return replay(scenario, from_campaign, index, out, no_plots)
     if scenario is None:
         raise ScenarioError("SCENARIO", "a built-in scenario name or a TOML file", None)
-    sc = load_scenario(scenario)
-    overrides = {}
-    if controller is not None:
-        overrides["controller.kind"] = controller
-    if duration is not None:
-        overrides["duration_s"] = duration
-    if seed is not None:
-        overrides["simulation.seed"] = seed
-    if overrides:
-        sc = with_overrides(sc, **overrides)
+    sc = load_with_options(scenario, controller=controller, duration_s=duration, seed=seed)
     out_dir = out or Path("runs") / f"{sc.name}-{sc.controller.kind}"
     console = Console(stderr=True)
     with Progress(

@@ -95,3 +95,22 @@ def with_overrides(scenario: Scenario, **changes: Any) -> Scenario:
             node = node[key]
         node[leaf] = value
     return validate_scenario(data, f"{scenario.name} (overridden)")
+
+
+def load_with_options(
+    name_or_path: str,
+    *,
+    controller: str | None = None,
+    duration_s: float | None = None,
+    seed: int | None = None,
+) -> Scenario:
+    """A scenario with the CLI's common overrides (--controller, --duration, --seed)."""
+    sc = load_scenario(name_or_path)
+    overrides: dict[str, Any] = {}
+    if controller is not None:
+        overrides["controller.kind"] = controller
+    if duration_s is not None:
+        overrides["duration_s"] = duration_s
+    if seed is not None:
+        overrides["simulation.seed"] = seed
+    return with_overrides(sc, **overrides) if overrides else sc
