@@ -22,7 +22,7 @@ from iap.sim.runner import run_to_dir
 from iap.so3 import E3, exp_so3
 
 
-def _platform_state(sim: Simulation, state) -> PlatformState:
+def _platform_state(state) -> PlatformState:
     return PlatformState(
         state.t_s, state.x[0:3].copy(), state.x[3:6].copy(), state.R[0].copy(), state.x[6:9].copy()
     )
@@ -92,7 +92,7 @@ def test_first_input_matches_discrete_lqr_at_small_errors():
     sim = Simulation(sc)
     c = sim.controller
     state = sim.initial_state()
-    out = c.compute(_platform_state(sim, state), sim.reference(0.0))
+    out = c.compute(_platform_state(state), sim.reference(0.0))
     R0 = state.R[0]
     tau = out.u0_unclipped_body[3:]
     dF = R0 @ out.u0_unclipped_body[:3] + c.m * c.g * E3

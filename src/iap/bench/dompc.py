@@ -39,7 +39,6 @@ import warnings
 import casadi as ca
 import numpy as np
 
-from iap.bench.solver_stats import solve_time_stats
 from iap.control.base import ControlOutput, OuterController, PlatformState, Reference
 from iap.control.gmpc.plan import PlanLimits, terminal_sets
 from iap.control.gmpc.polytope import ball_polytope, disc_polygon
@@ -52,6 +51,7 @@ from iap.control.gmpc.problem import (
     translational_ocp,
     translational_weights,
 )
+from iap.control.solver_stats import solve_time_stats
 from iap.errors import ScenarioError
 from iap.so3 import E3
 

@@ -33,10 +33,7 @@ obstacles, this module's source) under ``cache_root()``, built once under a file
 
 from __future__ import annotations
 
-import contextlib
-import fcntl
 import hashlib
-import io
 import math
 import time
 from pathlib import Path
@@ -45,10 +42,9 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
-from iap.bench.solver_stats import solve_time_stats
 from iap.control.base import ControlOutput, OuterController, PlatformState, Reference
 from iap.control.gmpc.acados_env import acados_template
-from iap.control.gmpc.acados_solver import _quiet_fds, cache_root
+from iap.control.gmpc.acados_solver import load_or_build
 from iap.control.gmpc.plan import PlanLimits, terminal_sets
 from iap.control.gmpc.problem import (
     hat_sx,
@@ -59,6 +55,7 @@ from iap.control.gmpc.problem import (
     translational_ocp,
     translational_weights,
 )
+from iap.control.solver_stats import solve_time_stats
 from iap.errors import ScenarioError
 from iap.so3 import E3
 
@@ -131,31 +128,10 @@ def _naive_ocp(n_obs: int, N: int, dt: float, name: str, export: Path):
 
 
 def _load_solver(n_obs: int, N: int, dt: float):
-    """The solver for this shape, generated and compiled once into the shared cache."""
+    """The solver for this shape, generated and compiled once into gmpc's cache."""
     src = Path(__file__).read_bytes()
     name = "iap_naive_" + hashlib.sha256(src + f"{n_obs}|{N}|{dt!r}".encode()).hexdigest()[:12]
-    root = cache_root()
-    root.mkdir(parents=True, exist_ok=True)
-    export, build_s = root / name, 0.0
-    with open(root / f"{name}.lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        done = export / "BUILT"
-        built = done.exists()
-        t0 = time.perf_counter()
-        export.mkdir(parents=True, exist_ok=True)
-        ocp = _naive_ocp(n_obs, N, dt, name, export)
-        quiet = contextlib.nullcontext() if built else _quiet_fds()
-        with contextlib.redirect_stdout(io.StringIO()), quiet:
-            solver = acados_template().AcadosOcpSolver(
-                ocp,
-                json_file=str(export / "acados_ocp.json"),
-                build=not built,
-                generate=not built,
-                verbose=False,
-            )
-        if not built:
-            build_s = time.perf_counter() - t0
-            done.write_text(f"{build_s}\n")
+    solver, build_s, _ = load_or_build(name, lambda export: _naive_ocp(n_obs, N, dt, name, export))
     return solver, build_s
 
 

@@ -31,7 +31,6 @@ from iap.control.gmpc import problem as problem_module
 from iap.control.gmpc.acados_env import acados_template
 from iap.control.gmpc.problem import ChannelOcp
 
-_BIG = 1e9
 # Lower bounds of the (normalised, one-sided) nonlinear constraints: finite and modest,
 # since huge inactive bounds slow HPIPM's interior point down to its iteration limit.
 H_LOWER = -1e3
@@ -128,6 +127,40 @@ def _acados_ocp(ch: ChannelOcp, horizon: int, name: str, export_dir: Path, hpipm
     return ocp
 
 
+def load_or_build(name: str, make_ocp) -> tuple[object, float, bool]:
+    """The acados solver ``name`` from the cache, generated and compiled first if absent.
+
+    ``make_ocp(export_dir)`` returns the AcadosOcp (exporting into ``export_dir``).
+    One file lock per shape: parallel test and Dask workers build it once. Returns
+    (solver, build time in s as recorded when it was built, built now?).
+    """
+    root = cache_root()
+    root.mkdir(parents=True, exist_ok=True)
+    export = root / name
+    with open(root / f"{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        done = export / "BUILT"
+        built = done.exists()
+        export.mkdir(parents=True, exist_ok=True)
+        ocp = make_ocp(export)
+        t0 = time.perf_counter()
+        quiet = contextlib.nullcontext() if built else _quiet_fds()
+        with contextlib.redirect_stdout(io.StringIO()), quiet:
+            solver = acados_template().AcadosOcpSolver(
+                ocp,
+                json_file=str(export / "acados_ocp.json"),
+                build=not built,
+                generate=not built,
+                verbose=False,
+            )
+        if built:
+            build_s = float(json.loads(done.read_text())["build_time_s"])
+        else:
+            build_s = time.perf_counter() - t0
+            done.write_text(json.dumps({"build_time_s": build_s}))
+    return solver, build_s, not built
+
+
 class AcadosChannelSolver:
     """A loaded solver for one channel with a fast ctypes hot path."""
 
@@ -135,34 +168,9 @@ class AcadosChannelSolver:
         self.ch, self.N = ch, horizon
         self.nx, self.nu = ch.x.shape[0], ch.u.shape[0]
         self.name = shape_key(ch, horizon, f"{tag}|{hpipm_mode}")
-        root = cache_root()
-        root.mkdir(parents=True, exist_ok=True)
-        export = root / self.name
-        json_file = export / "acados_ocp.json"
-        ocp = None
-        self.build_time_s = 0.0
-        self.built_now = False
-        with open(root / f"{self.name}.lock", "w") as lock:
-            fcntl.flock(lock, fcntl.LOCK_EX)
-            done = export / "BUILT"
-            at = acados_template()
-            sink = io.StringIO()
-            if not done.exists():
-                t0 = time.perf_counter()
-                export.mkdir(parents=True, exist_ok=True)
-                ocp = _acados_ocp(ch, horizon, self.name, export, hpipm_mode)
-                with contextlib.redirect_stdout(sink), _quiet_fds():
-                    solver = at.AcadosOcpSolver(ocp, json_file=str(json_file), verbose=False)
-                self.build_time_s = time.perf_counter() - t0
-                self.built_now = True
-                done.write_text(json.dumps({"build_time_s": self.build_time_s}))
-            else:
-                ocp = _acados_ocp(ch, horizon, self.name, export, hpipm_mode)
-                with contextlib.redirect_stdout(sink):
-                    solver = at.AcadosOcpSolver(
-                        ocp, json_file=str(json_file), build=False, generate=False, verbose=False
-                    )
-                self.build_time_s = json.loads(done.read_text())["build_time_s"]
+        solver, self.build_time_s, self.built_now = load_or_build(
+            self.name, lambda export: _acados_ocp(ch, horizon, self.name, export, hpipm_mode)
+        )
         self._solver = solver  # keeps the library and capsule alive
         self._bind(solver)
 
@@ -208,11 +216,6 @@ class AcadosChannelSolver:
         v = np.asfortranarray(value, dtype=float)
         self._con_set(self._config, self._dims, self._in, stage, field.encode(), self._ptr(v))
 
-    def set_cost(self, stage: int, field: str, value: np.ndarray) -> None:
-        """Cost data; matrices (W) are passed column-major as acados expects."""
-        v = np.asfortranarray(value, dtype=float)
-        self._cost_set(self._config, self._dims, self._in, stage, field.encode(), self._ptr(v))
-
     def set_iterate(self, X: np.ndarray, U: np.ndarray) -> None:
         """Initial guess: X (N+1, nx), U (N, nu)."""
         X = np.ascontiguousarray(X, dtype=float)
@@ -251,12 +254,6 @@ class AcadosChannelSolver:
         self._out_get(self._config, self._dims, self._out, self.N, b"su", self._ptr(su))
         return su
 
-    def stat(self, field: str) -> float:
-        return float(np.ravel(self._s.get_stats(field))[0])
-
-    def cost(self) -> float:
-        return float(self._s.get_cost())
-
 
 @contextlib.contextmanager
 def _quiet_fds():
@@ -287,12 +284,6 @@ class _Both:
     def constraints_set(self, *args) -> None:
         self._a.constraints_set(*args)
         self._b.constraints_set(*args)
-
-    def get_stats(self, field):
-        return self._a.get_stats(field)
-
-    def get_cost(self):
-        return self._a.get_cost()
 
 
 class FailoverChannelSolver:
@@ -333,10 +324,6 @@ class FailoverChannelSolver:
         self._calls[("set_matrix", stage, field)] = np.array(value, dtype=float)
         self.fast.set_matrix(stage, field, value)
 
-    def set_cost(self, stage, field, value):
-        self._calls[("set_cost", stage, field)] = np.array(value, dtype=float)
-        self.fast.set_cost(stage, field, value)
-
     def set_iterate(self, X, U):
         self._guess = (X, U)  # the caller hands over fresh arrays
         self.fast.set_iterate(X, U)
@@ -376,9 +363,3 @@ class FailoverChannelSolver:
 
     def terminal_slack(self):
         return self._active.terminal_slack()
-
-    def stat(self, field):
-        return self._active.stat(field)
-
-    def cost(self):
-        return self._active.cost()

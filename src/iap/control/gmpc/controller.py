@@ -44,6 +44,7 @@ from iap.control.gmpc.problem import (
     translational_ocp,
     translational_weights,
 )
+from iap.control.solver_stats import solve_time_stats
 from iap.model.platform import PlatformModel
 from iap.model.wrench_set import WrenchBounds
 from iap.sim.reference import ReferenceTrajectory
@@ -86,18 +87,15 @@ class GmpcController(OuterController):
         self.reference = ReferenceTrajectory(scenario, model.com_in_mp_m)
         self.frame = lim.force_frame
         self.plan = PlanLimits.from_scenario(scenario, model)
-        self.v_plan = self.plan.speed_mps
-        self.F_h_plan, self.F_z_plan = self.plan.force_h_n, self.plan.force_z_n
-        self.obstacles = list(self.plan.obstacles)
         self.rot_ocp = rotational_ocp()
-        self.trans_ocp = translational_ocp(len(self.obstacles), self.frame)
+        self.trans_ocp = translational_ocp(len(self.plan.obstacles), self.frame)
         self._terminal_sets(scenario)
         t0 = time.perf_counter()
         solver_cls = FailoverChannelSolver if backend == "acados" else IpoptChannelSolver
         self.backend = backend
         self.rot = solver_cls(self.rot_ocp, self.N, "rot")
         self.trans = solver_cls(
-            self.trans_ocp, self.N, f"trans|{self.frame}|{len(self.obstacles)}"
+            self.trans_ocp, self.N, f"trans|{self.frame}|{len(self.plan.obstacles)}"
         )
         self.setup_time_s = time.perf_counter() - t0
         self._configure()
@@ -118,9 +116,9 @@ class GmpcController(OuterController):
         )
         ws, wt = cfg.state_slack_weight, cfg.terminal_slack_weight
         tau = lim.torque_norm_max_nm
-        Fh, Fz = self.F_h_plan, self.F_z_plan
+        Fh, Fz = self.plan.force_h_n, self.plan.force_z_n
         mg = self.m * self.g
-        n_obs = len(self.obstacles)
+        n_obs = len(self.plan.obstacles)
         cos_tilt = math.cos(math.radians(lim.tilt_max_deg))
         r, t = self.rot._s, self.trans._s
         tau_normals, tau_bounds = ball_polytope(N_TORQUE_FACETS, tau)
@@ -181,7 +179,7 @@ class GmpcController(OuterController):
         )
         if self.frame == "body":
             self._fixed_trans.update(F_h_max=Fh, F_z_max=Fz)
-        for j, (c, rho) in enumerate(self.obstacles):
+        for j, (c, rho) in enumerate(self.plan.obstacles):
             self._fixed_trans[f"obstacle{j}"] = np.concatenate([c, [rho]])
 
     def _align_polytopes(self, direction: np.ndarray) -> None:
@@ -199,13 +197,15 @@ class GmpcController(OuterController):
             return
         self._alignment = d
         N = self.N
-        v_normals, v_bounds = ball_polytope(N_SPEED_FACETS, self.v_plan, d)
+        v_normals, v_bounds = ball_polytope(N_SPEED_FACETS, self.plan.speed_mps, d)
         C = np.zeros((self.trans_ocp.ng, 6))
         C[:N_SPEED_FACETS, 3:6] = v_normals
         D = np.zeros((self.trans_ocp.ng, 3))
         ug = np.concatenate([v_bounds, np.zeros(self.trans_ocp.ng - N_SPEED_FACETS)])
         if self.frame == "world":
-            f_normals, f_bounds = disc_polygon(N_FORCE_SIDES, self.F_h_plan, math.atan2(d[1], d[0]))
+            f_normals, f_bounds = disc_polygon(
+                N_FORCE_SIDES, self.plan.force_h_n, math.atan2(d[1], d[0])
+            )
             D[N_SPEED_FACETS:, 0:2] = f_normals
             ug[N_SPEED_FACETS:] = f_bounds
         lg = H_LOWER * np.ones(self.trans_ocp.ng)
@@ -231,7 +231,6 @@ class GmpcController(OuterController):
         self._first_exact_t: float | None = None
         self._steps = 0
         self._over_budget = 0
-        self._retries = 0
         self._F_prev = -self.m * self.g * E3
 
     def _horizon_refs(self, t: float, ref: Reference) -> list[Reference]:
@@ -270,22 +269,28 @@ class GmpcController(OuterController):
             **self._fixed_trans,
         )
 
-    def _set_params(self, t: float, refs: list[Reference], X_rot: np.ndarray | None) -> None:
-        lr = self.rot_ocp.layout
-        body = self.frame == "body"
+    def _reference_unchanged(self, refs: list[Reference]) -> bool:
+        """True when the horizon's reference is the one already in the solvers."""
         r0 = refs[0]
         key = tuple(
             np.asarray(a).tobytes() for a in (r0.p_m, r0.R, r0.v_mps, r0.a_mps2, r0.w_radps)
         )
-        if not body and self.reference.is_constant and key == self._last_ref_key:
-            self.trans.set_params(0, self._trans_params(refs[0]))  # only F_prev changed
-            return
+        same = self.reference.is_constant and key == self._last_ref_key
+        self._last_ref_key = key
+        return same
+
+    def _set_rot_params(self, refs: list[Reference]) -> None:
+        lr = self.rot_ocp.layout
         for i, r in enumerate(refs):
             self.rot.set_params(i, lr.pack(R_ref=r.R, w_ref=r.w_radps, **self._fixed_rot))
-            self.trans.set_params(i, self._trans_params(r, X_rot[i, 0:9] if body else None))
-        self._last_ref_key = key
 
-    def _initial_guess(self, x_rot, x_trans, ref: Reference):
+    def _set_trans_params(self, refs: list[Reference], X_rot_plan=None) -> None:
+        """Every stage; with U in the body frame, the planned attitude goes along."""
+        for i, r in enumerate(refs):
+            R_body = None if X_rot_plan is None else X_rot_plan[i, 0:9]
+            self.trans.set_params(i, self._trans_params(r, R_body))
+
+    def _initial_guess(self, x_rot, x_trans):
         N = self.N
         X_rot = np.tile(x_rot, (N + 1, 1))
         U_rot = np.zeros((N, 3))
@@ -294,7 +299,7 @@ class GmpcController(OuterController):
         return X_rot, U_rot, X_trans, U_trans
 
     def _terminal_law(self, state: PlatformState, ref: Reference) -> np.ndarray:
-        return terminal_wrench(state, ref, self.model, self.gains, self.v_plan)
+        return terminal_wrench(state, ref, self.model, self.gains, self.plan.speed_mps)
 
     def compute(self, state: PlatformState, ref: Reference) -> ControlOutput:
         t = state.t_s
@@ -303,7 +308,7 @@ class GmpcController(OuterController):
         refs = self._horizon_refs(t, ref)
         first = self._prev is None
         if first:
-            guess = self._initial_guess(x_rot, x_trans, ref)
+            guess = self._initial_guess(x_rot, x_trans)
         else:
             s = (t - self._prev[0]) / self.dt
             guess = tuple(_interp_rows(A, s) for A in self._prev[1:])
@@ -312,17 +317,22 @@ class GmpcController(OuterController):
         self.trans.set_iterate(guess[2], guess[3])
         self.rot.set_x0(x_rot)
         self.trans.set_x0(x_trans)
-        self._set_params(t, refs, guess[0])
+        unchanged = self._reference_unchanged(refs)
+        if not unchanged:
+            self._set_rot_params(refs)
+        if self.frame == "world":
+            if unchanged:  # only F_prev, a stage-0 parameter, changed
+                self.trans.set_params(0, self._trans_params(refs[0]))
+            else:
+                self._set_trans_params(refs)
         self._align_polytopes(refs[-1].p_m - state.p_m)
         iters = self.cfg.first_step_sqp_iterations if first else self.cfg.iterations_per_step
         if self.backend == "ipopt":
             iters = 1  # each solve is converged
-        status_r = self._solve_channel(self.rot, iters, guess[0], guess[1])
-        if self.frame == "body":
-            X_rot_plan, _ = self.rot.get_iterate()
-            self._last_ref_key = None
-            self._set_params(t, refs, X_rot_plan)
-        status_t = self._solve_channel(self.trans, iters, guess[2], guess[3])
+        status_r = self._iterate(self.rot, iters)
+        if self.frame == "body":  # the force bound needs the attitude just planned
+            self._set_trans_params(refs, self.rot.get_iterate()[0])
+        status_t = self._iterate(self.trans, iters)
         tau = self.rot.get_u0()
         F_world = self.trans.get_u0()
         elapsed = time.perf_counter() - t0
@@ -348,7 +358,8 @@ class GmpcController(OuterController):
             u, fallback = self._fallback(state, ref, t)
         u_out = self.bounds.project(u, state.R)
         self._F_prev = state.R @ u_out[0:3]
-        self._fallbacks[fallback] = self._fallbacks.get(fallback, 0) + int(fallback > 0)
+        if fallback != FALLBACK_NONE:
+            self._fallbacks[fallback] += 1
         slack = max(
             float(self.rot.terminal_slack()[len(self.rot_ocp.bx_idx)]),
             float(self.trans.terminal_slack()[self.trans_ocp.ng_e]),
@@ -365,16 +376,6 @@ class GmpcController(OuterController):
             "fallback": fallback,
         }
         return ControlOutput(u_out, u, info)
-
-    def _solve_channel(self, solver: AcadosChannelSolver, iters: int, X0, U0) -> int:
-        """SQP-RTI iterations; a failed QP is retried once from a cold QP solver."""
-        status = self._iterate(solver, iters)
-        if status not in (0, 2):
-            self._retries += 1
-            solver.reset_memory()
-            solver.set_iterate(X0, U0)
-            status = self._iterate(solver, iters)
-        return status
 
     def _iterate(self, solver: AcadosChannelSolver, iters: int) -> int:
         if iters == 1:  # the real-time step: one SQP-RTI iteration
@@ -416,29 +417,23 @@ class GmpcController(OuterController):
             self.trans.set_iterate(X_t, U_t)
 
     def stats(self) -> dict:
-        ts = np.array(self._solve_times[1:] or self._solve_times) * 1e3
-        return {
-            "solver": "acados SQP-RTI (Gauss-Newton), HPIPM (speed mode, robust on failure)"
+        solver = (
+            "acados SQP-RTI (Gauss-Newton), HPIPM (speed mode, robust on failure)"
             if self.backend == "acados"
-            else "IPOPT to convergence (reference)",
-            "horizon_steps": self.N,
-            "step_s": self.dt,
-            "solves": len(self._solve_times),
-            "first_solve_ms": (self._solve_times[0] * 1e3) if self._solve_times else None,
-            "solve_time_ms_median": float(np.median(ts)) if ts.size else None,
-            "solve_time_ms_p99": float(np.percentile(ts, 99)) if ts.size else None,
-            "solve_time_ms_max": float(ts.max()) if ts.size else None,
+            else "IPOPT to convergence (reference)"
+        )
+        out = solve_time_stats(
+            solver, self._solve_times, dict(self._failures), self.N, self.dt, self.setup_time_s
+        )
+        return out | {
             "time_budget_ms": self.budget_s * 1e3,
             "time_budget_enforced": self.cfg.enforce_time_budget,
             "solves_over_time_budget": self._over_budget,  # wall-clock: varies run to run
             "qp_failovers": getattr(self.rot, "failovers", 0) + getattr(self.trans, "failovers", 0),
-            "qp_retries": self._retries,  # failed QPs retried from a cold QP solver
-            "failures": dict(self._failures),
             "fallback_shifted_steps": self._fallbacks[FALLBACK_SHIFTED],
             "fallback_terminal_law_steps": self._fallbacks[FALLBACK_TERMINAL_LAW],
             "terminal_exact_steps": self._terminal_exact_steps,
             "terminal_first_exact_t_s": self._first_exact_t,
             "codegen_build_time_s": self.rot.build_time_s + self.trans.build_time_s,
-            "setup_time_s": self.setup_time_s,
             "terminal_sets": [self.terminal_r.describe(), self.terminal_t.describe()],
         }

@@ -12,8 +12,6 @@ the problem identical by construction (benchmarks, tests). Not fast, not meant t
 
 from __future__ import annotations
 
-import time
-
 import casadi as ca
 import numpy as np
 
@@ -34,12 +32,6 @@ class _Recorder:
     def constraints_set(self, stage: int, field: str, value) -> None:
         self._o.set_constraint(stage, field, value)
 
-    def get_stats(self, field: str):
-        return self._o._stats.get(field, 0.0)
-
-    def get_cost(self) -> float:
-        return self._o._cost
-
 
 class IpoptChannelSolver:
     def __init__(self, ch: ChannelOcp, horizon: int, tag: str = "", tol: float = 1e-9):
@@ -54,8 +46,6 @@ class IpoptChannelSolver:
         self._X = np.zeros((horizon + 1, self.nx))
         self._U = np.zeros((horizon, self.nu))
         self._su_e = np.zeros(len(ch.bx_idx) + ch.ng_e + len(ch.h_e_soft))
-        self._stats: dict = {}
-        self._cost = 0.0
         self._s = _Recorder(self)
         self._solver = None
 
@@ -71,7 +61,6 @@ class IpoptChannelSolver:
         self._solver = None  # baked into the NLP: rebuild on the next solve
 
     set_matrix = set_constraint
-    set_cost = set_constraint
 
     def set_iterate(self, X, U) -> None:
         self._X, self._U = np.array(X, dtype=float), np.array(U, dtype=float)
@@ -87,12 +76,6 @@ class IpoptChannelSolver:
 
     def terminal_slack(self) -> np.ndarray:
         return self._su_e.copy()
-
-    def stat(self, field: str) -> float:
-        return float(self._stats.get(field, 0.0))
-
-    def cost(self) -> float:
-        return self._cost
 
     # ---- the NLP -------------------------------------------------------------------
     def _soft_terms(self, stage: int, x, u, p):
@@ -199,24 +182,19 @@ class IpoptChannelSolver:
 
     def solve(self) -> int:
         """Solve the NLP with the data set so far; 0 on success, else 4."""
-        t0 = time.perf_counter()
         if self._solver is None:
             self._solver = self._build()
         solver, lbg, ubg, lbw, ns = self._solver
         N, nx, nu = self.N, self.nx, self.nu
         w0 = np.concatenate([self._X.ravel(), self._U.ravel(), np.zeros(ns)])
         par = np.concatenate([self._x0, np.concatenate(self._params)])
-        t1 = time.perf_counter()
         sol = solver(x0=w0, p=par, lbg=lbg, ubg=ubg, lbx=lbw)
-        t2 = time.perf_counter()
         wopt = np.asarray(sol["x"]).ravel()
         self._X = wopt[: (N + 1) * nx].reshape(N + 1, nx)
         self._U = wopt[(N + 1) * nx : (N + 1) * nx + N * nu].reshape(N, nu)
         slack = wopt[(N + 1) * nx + N * nu :]
         if self._terminal_slack_idx:
             self._su_e[: len(self._terminal_slack_idx)] = slack[self._terminal_slack_idx]
-        self._cost = float(sol["f"])
         st = solver.stats()
-        self._stats = {"time_tot": t2 - t1, "time_build": t1 - t0, "sqp_iter": st["iter_count"]}
         ok = st["return_status"] in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
         return 0 if ok else 4

@@ -1,4 +1,4 @@
-"""Solver statistics of the benchmark's comparison controllers (summary.json ``solver``)."""
+"""Solve-time statistics of optimising outer controllers (summary.json ``solver``)."""
 
 from __future__ import annotations
 
