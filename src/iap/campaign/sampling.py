@@ -265,6 +265,9 @@ def run_seed(seed: int, index: int) -> int:
     return int(field_rng(seed, index, _SEED_FIELD).integers(2**31 - 1))
 
 
+_ATTITUDE_KEYS = ("yaw_deg", "tilt_deg", "tilt_azimuth_deg")  # _rotvec's order
+
+
 def _rotvec(yaw_deg: float, tilt_deg: float, azimuth_deg: float) -> tuple[float, float, float]:
     """Rotation vector of R = Rz(yaw) exp(tilt (cos az, sin az, 0)^), world from body."""
     from scipy.spatial.transform import Rotation
@@ -342,25 +345,17 @@ def _apply_named(data: dict, p: dict[str, Any]) -> None:
     base_off = [x - t for x, t in zip(ini["position_m"], tgt["position_m"], strict=True)]
     off = [p.get(f"target_offset_{a}_m", 0.0) for a in ("north", "east", "down")]
     tgt["position_m"] = [float(x + d) for x, d in zip(tgt["position_m"], off, strict=True)]
-    if any(f"target_{k}" in p for k in ("yaw_deg", "tilt_deg", "tilt_azimuth_deg")):
+    if any(f"target_{k}" in p for k in _ATTITUDE_KEYS):
         tgt["attitude_rotvec_rad"] = list(
-            _rotvec(
-                p.get("target_yaw_deg", 0.0),
-                p.get("target_tilt_deg", 0.0),
-                p.get("target_tilt_azimuth_deg", 0.0),
-            )
+            _rotvec(*(p.get(f"target_{k}", 0.0) for k in _ATTITUDE_KEYS))
         )
     keys = [f"initial_offset_{a}_m" for a in ("north", "east", "down")]
     if any(k in p for k in keys):  # the start moves with the target; unset axes keep theirs
         off = [p.get(k, b) for k, b in zip(keys, base_off, strict=True)]
         ini["position_m"] = [float(t + d) for t, d in zip(tgt["position_m"], off, strict=True)]
-    if any(f"initial_{k}" in p for k in ("yaw_deg", "tilt_deg", "tilt_azimuth_deg")):
+    if any(f"initial_{k}" in p for k in _ATTITUDE_KEYS):
         ini["attitude_rotvec_rad"] = list(
-            _rotvec(
-                p.get("initial_yaw_deg", 0.0),
-                p.get("initial_tilt_deg", 0.0),
-                p.get("initial_tilt_azimuth_deg", 0.0),
-            )
+            _rotvec(*(p.get(f"initial_{k}", 0.0) for k in _ATTITUDE_KEYS))
         )
     if "thrust_gain" in p:
         data["simulation"]["thrust_gain"] = float(p["thrust_gain"])

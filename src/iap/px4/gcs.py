@@ -52,7 +52,7 @@ _POS_IGNORE = (
     mavlink2.POSITION_TARGET_TYPEMASK_Y_IGNORE,
     mavlink2.POSITION_TARGET_TYPEMASK_Z_IGNORE,
 )
-_ECHO_POSITION_MASK = (  # POSITION_TARGET_LOCAL_NED echo: position and yaw only
+POSITION_ONLY_MASK = (  # POSITION_TARGET_LOCAL_NED: position and yaw only
     mavlink2.POSITION_TARGET_TYPEMASK_VX_IGNORE
     | mavlink2.POSITION_TARGET_TYPEMASK_VY_IGNORE
     | mavlink2.POSITION_TARGET_TYPEMASK_VZ_IGNORE
@@ -61,7 +61,7 @@ _ECHO_POSITION_MASK = (  # POSITION_TARGET_LOCAL_NED echo: position and yaw only
     | mavlink2.POSITION_TARGET_TYPEMASK_AZ_IGNORE
     | mavlink2.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 )
-_ECHO_ATTITUDE_MASK = (
+ATTITUDE_ONLY_MASK = (  # ATTITUDE_TARGET: the quaternion only
     mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
     | mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
     | mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
@@ -334,11 +334,11 @@ class GcsTargetSource:
         _, _, yaw = euler_321_from_matrix(self.R_target)
         x, y, z = (float(c) for c in self.p_mp_m)
         self.conn.mav.position_target_local_ned_send(
-            ms, mavlink2.MAV_FRAME_LOCAL_NED, _ECHO_POSITION_MASK, x, y, z,
+            ms, mavlink2.MAV_FRAME_LOCAL_NED, POSITION_ONLY_MASK, x, y, z,
             0.0, 0.0, 0.0, 0.0, 0.0, 0.0, yaw, 0.0,
         )
         self.conn.mav.attitude_target_send(
-            ms, _ECHO_ATTITUDE_MASK, mavlink_q_from_matrix(self.R_target), 0.0, 0.0, 0.0, 0.0
+            ms, ATTITUDE_ONLY_MASK, mavlink_q_from_matrix(self.R_target), 0.0, 0.0, 0.0, 0.0
         )
 
     def _heartbeat_if_due(self, now: float) -> None:

@@ -11,26 +11,11 @@ import time
 import numpy as np
 
 from iap.px4.frames import mavlink_q_from_matrix
-from iap.px4.gcs import INT16_INVALID
+from iap.px4.gcs import ATTITUDE_ONLY_MASK, INT16_INVALID, POSITION_ONLY_MASK
 from iap.px4.mavlink import Signing, drain, mavlink2, open_link
 
 GCS_SOURCE_SYSTEM = 255  # the usual ground-station system id
 GCS_SOURCE_COMPONENT = mavlink2.MAV_COMP_ID_MISSIONPLANNER
-_POSITION_ONLY_MASK = (
-    mavlink2.POSITION_TARGET_TYPEMASK_VX_IGNORE
-    | mavlink2.POSITION_TARGET_TYPEMASK_VY_IGNORE
-    | mavlink2.POSITION_TARGET_TYPEMASK_VZ_IGNORE
-    | mavlink2.POSITION_TARGET_TYPEMASK_AX_IGNORE
-    | mavlink2.POSITION_TARGET_TYPEMASK_AY_IGNORE
-    | mavlink2.POSITION_TARGET_TYPEMASK_AZ_IGNORE
-    | mavlink2.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
-)
-_ATTITUDE_ONLY_MASK = (
-    mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
-    | mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
-    | mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
-    | mavlink2.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
-)
 
 
 class GcsSender:
@@ -69,7 +54,7 @@ class GcsSender:
     ) -> None:
         """The MP centre's target position (world NED, m) and optionally its heading."""
         x, y, z = (float(v) for v in position_ned_m)
-        mask = _POSITION_ONLY_MASK
+        mask = POSITION_ONLY_MASK
         for ignored, bit in zip(
             ignore_axes,
             (
@@ -92,7 +77,7 @@ class GcsSender:
     def send_attitude_target(self, R_world_body: np.ndarray) -> None:
         """The target attitude (world NED from body FRD); rates and thrust ignored."""
         self.conn.mav.set_attitude_target_send(
-            self._ms(), self.target_system, self.target_component, _ATTITUDE_ONLY_MASK,
+            self._ms(), self.target_system, self.target_component, ATTITUDE_ONLY_MASK,
             mavlink_q_from_matrix(R_world_body), 0.0, 0.0, 0.0, 0.0,
         )
 
