@@ -112,20 +112,30 @@ def test_first_input_matches_discrete_lqr_at_small_errors():
     N, dt = c.N, c.dt
     w, g = sc.controller.gmpc.weights, sc.controller.geometric
     I3, Z3 = np.eye(3), np.zeros((3, 3))
-    A = np.block([[I3, dt * I3], [Z3, I3]])
 
-    # rotational channel in (xi, w): residuals e_R ~ xi, w_e ~ w + k1 xi, tr(I - R_e) ~ |xi|^2
+    # rotational channel in (xi, w, tau_a), input tau: the applied torque follows the
+    # command through the identified lag per body axis, read by RK4 at 0, dt/2 and dt
+    # (the gyroscopic term is second order); e_R ~ xi, w_e ~ w + k1 xi,
+    # tr(I - R_e) ~ |xi|^2, xi+ = xi + dt (w + w+) / 2
     M_inv = np.linalg.inv(c.M)
-    B_r = np.vstack([dt**2 / 2 * M_inv, dt * M_inv])
+    tau_T = c.lag.torque_s
+    e_half, e_full = np.diag(np.exp(-dt / (2 * tau_T))), np.diag(np.exp(-dt / tau_T))
+    G_a = dt / 6 * M_inv @ (I3 + 4 * e_half + e_full)  # dw+ / dtau_a
+    G_u = dt / 6 * M_inv @ (5 * I3 - 4 * e_half - e_full)  # dw+ / dtau
+    A_r = np.block([[I3, dt * I3, dt / 2 * G_a], [Z3, I3, G_a], [Z3, Z3, e_full]])
+    B_r = np.vstack([dt / 2 * G_u, G_u, I3 - e_full])
     k1 = g.k1_per_s
-    Q_r = (
+    Q_r = np.zeros((9, 9))
+    Q_r[:6, :6] = (
         2
         * dt
         * np.kron([[w.q_attitude + w.q11 + w.q12 * k1**2, w.q12 * k1], [w.q12 * k1, w.q12]], I3)
     )
     c_r = c.terminal_r.weight_scale
-    P_r = c_r * np.kron([[1 + w.h11 * k1**2, w.h11 * k1], [w.h11 * k1, w.h11]], I3)
-    tau_lqr = _lqr_first_input(A, B_r, Q_r, [2 * dt * w.r1 * I3] * N, P_r, np.r_[xi0, w0])
+    P_r = np.zeros((9, 9))
+    P_r[:6, :6] = c_r * np.kron([[1 + w.h11 * k1**2, w.h11 * k1], [w.h11 * k1, w.h11]], I3)
+    x_r0 = np.r_[xi0, w0, np.zeros(3)]  # the lag model starts with no applied torque
+    tau_lqr = _lqr_first_input(A_r, B_r, Q_r, [2 * dt * w.r1 * I3] * N, P_r, x_r0)
 
     # translational channel in (p_e, v, F_a - hover), input dF = F + m g e3: the applied
     # force follows the command through the identified lag, per axis (exact ZOH step)

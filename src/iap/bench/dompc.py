@@ -71,7 +71,7 @@ class DoMpcController(OuterController):
         self.plan = PlanLimits.from_scenario(scenario, model)
         self.term_r, self.term_t = terminal_sets(scenario, model, self.plan)
         self.cos_tilt = math.cos(math.radians(lim.tilt_max_deg))
-        self._rot = rotational_ocp(disturbance=False)
+        self._rot = rotational_ocp(disturbance=False, lag=False)
         self._trans = translational_ocp(len(self.plan.obstacles), "world", lag=False)
         gains, w = scenario.controller.geometric, cfg.weights
         self._fixed_rot = dict(

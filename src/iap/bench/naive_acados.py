@@ -65,7 +65,8 @@ _BIG = 1e6  # finite upper bounds of one-sided h (huge ones slow HPIPM down)
 def _naive_ocp(n_obs: int, N: int, dt: float, name: str, export: Path):
     """The AcadosOcp; every number but N and dt is set at run time."""
     at = acados_template()
-    rot, trans = rotational_ocp(disturbance=False), translational_ocp(n_obs, "world", lag=False)
+    rot = rotational_ocp(disturbance=False, lag=False)
+    trans = translational_ocp(n_obs, "world", lag=False)
     nr = rot.p.shape[0]
     x, u = ca.SX.sym("x", 18), ca.SX.sym("u", 6)
     p = ca.SX.sym("p", nr + trans.p.shape[0])
@@ -150,7 +151,7 @@ class NaiveAcadosMpc(OuterController):
         self.m, self.g = model.mass_total_kg, model.gravity_mps2
         plan = PlanLimits.from_scenario(scenario, model)
         term_r, term_t = terminal_sets(scenario, model, plan)
-        self._rot = rotational_ocp(disturbance=False)
+        self._rot = rotational_ocp(disturbance=False, lag=False)
         self._trans = translational_ocp(len(plan.obstacles), "world", lag=False)
         t0 = time.perf_counter()
         self._s, self.build_time_s = _load_solver(len(plan.obstacles), self.N, self.dt)

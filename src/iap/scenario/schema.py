@@ -416,6 +416,10 @@ class GmpcConfig(_Strict):
         PositiveFloat,
         Field(description="Most the command may lead the applied force, per axis [N]"),
     ] = 2.0
+    torque_lead_max_nm: Annotated[
+        PositiveFloat,
+        Field(description="Most the command may lead the applied torque, per body axis [N m]"),
+    ] = 1.0
     # Disturbance observer (iap.control.disturbance_observer): offset-free tracking.
     disturbance_observer: Annotated[
         StrictBool, Field(description="Estimate the disturbance for offset-free tracking")

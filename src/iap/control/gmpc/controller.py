@@ -99,7 +99,7 @@ class GmpcController(OuterController):
             self.lag,
             cfg.observer_time_constant_s if cfg.disturbance_observer else None,
         )
-        self.rot_ocp = rotational_ocp()
+        self.rot_ocp = rotational_ocp(lag=self.with_lag)
         W = self.plan.producible
         self.n_w = 0 if W is None else len(W.force_bounds)
         self.trans_ocp = translational_ocp(
@@ -110,7 +110,7 @@ class GmpcController(OuterController):
         t0 = time.perf_counter()
         solver_cls = FailoverChannelSolver if backend == "acados" else IpoptChannelSolver
         self.backend = backend
-        self.rot = solver_cls(self.rot_ocp, self.N, "rot")
+        self.rot = solver_cls(self.rot_ocp, self.N, f"rot|lag{int(self.with_lag)}")
         self.trans = solver_cls(
             self.trans_ocp,
             self.N,
@@ -137,6 +137,30 @@ class GmpcController(OuterController):
         assert i == self.trans_ocp.ng
         return out
 
+    def _rot_rows(self, normals: np.ndarray, bounds: np.ndarray):
+        """(C, D, ug) of the rotational rows: the command in U's torque polytope; with
+        the lag model also the applied torque tau_a (state 12-14) in it and the
+        command's lead |tau - tau_a|_inf <= torque_lead_max_nm."""
+        n, nx = N_TORQUE_FACETS, self.rot_ocp.x.shape[0]
+        C, D = np.zeros((self.rot_ocp.ng, nx)), np.zeros((self.rot_ocp.ng, 3))
+        ug = np.zeros(self.rot_ocp.ng)
+        D[:n], ug[:n] = normals, bounds
+        if self.with_lag:
+            eye = np.eye(3)
+            C[n : 2 * n, 12:15], ug[n : 2 * n] = normals, bounds
+            C[2 * n :, 12:15] = np.vstack([eye, -eye])
+            D[2 * n :] = np.vstack([-eye, eye])
+            ug[2 * n :] = self.cfg.torque_lead_max_nm
+        return C, D, ug
+
+    def _applied_torque_state(self) -> np.ndarray:
+        """The lag model's applied torque, scaled into U's torque polytope if it left
+        it (a model state: then holding tau = tau_a keeps every row feasible)."""
+        normals, bounds = self._tau_polytope
+        T_a = self.estimator.T_a
+        worst = float(np.max(normals @ T_a / bounds))
+        return T_a / worst if worst > 1.0 else T_a
+
     def _terminal_sets(self, scenario) -> None:
         self.terminal_r, self.terminal_t = terminal_sets(scenario, self.model, self.plan)
         self.eps_t = max(self.terminal_t.level, 1e-9)
@@ -157,6 +181,8 @@ class GmpcController(OuterController):
         cos_tilt = math.cos(math.radians(lim.tilt_max_deg))
         r, t = self.rot._s, self.trans._s
         tau_normals, tau_bounds = ball_polytope(N_TORQUE_FACETS, tau)
+        self._tau_polytope = (tau_normals, tau_bounds)
+        C_r, D_r, ug_r = self._rot_rows(tau_normals, tau_bounds)
         if self.frame == "world":
             lbu_t, ubu_t = np.array([-Fh, -Fh, -mg - Fz]), np.array([Fh, Fh, -mg + Fz])
         else:
@@ -168,9 +194,14 @@ class GmpcController(OuterController):
             t.cost_set(i, "W", W_t0 if i == 0 else W_t)
             r.constraints_set(i, "lbu", -tau * np.ones(3))
             r.constraints_set(i, "ubu", tau * np.ones(3))
-            self.rot.set_matrix(i, "D", tau_normals)
-            self.rot.set_constraint(i, "ug", tau_bounds)
-            self.rot.set_constraint(i, "lg", H_LOWER * np.ones(N_TORQUE_FACETS))
+            if self.with_lag:
+                self.rot.set_matrix(i, "C", C_r)
+            self.rot.set_matrix(i, "D", D_r)
+            ug_i = ug_r.copy()
+            if i == 0:  # the applied torque at stage 0 is the measured state's
+                ug_i[N_TORQUE_FACETS : 2 * N_TORQUE_FACETS] = -H_LOWER
+            self.rot.set_constraint(i, "ug", ug_i if self.with_lag else tau_bounds)
+            self.rot.set_constraint(i, "lg", H_LOWER * np.ones(self.rot_ocp.ng))
             t.constraints_set(i, "lbu", lbu_t)
             t.constraints_set(i, "ubu", ubu_t)
             n_h = self.trans_ocp.h.shape[0]
@@ -216,6 +247,7 @@ class GmpcController(OuterController):
             self._fixed_trans.update(F_h_max=Fh, F_z_max=Fz)
         if self.with_lag:
             self._fixed_trans["tau_F"] = self.lag.force_s
+            self._fixed_rot["tau_T"] = self.lag.torque_s
         for j, (c, rho) in enumerate(self.plan.obstacles):
             self._fixed_trans[f"obstacle{j}"] = np.concatenate([c, [rho]])
 
@@ -368,8 +400,10 @@ class GmpcController(OuterController):
 
     def compute(self, state: PlatformState, ref: Reference) -> ControlOutput:
         t = state.t_s
-        x_rot = np.concatenate([state.R.ravel(), state.w_radps])
         self.estimator.update(state)
+        x_rot = np.concatenate([state.R.ravel(), state.w_radps])
+        if self.with_lag:
+            x_rot = np.concatenate([x_rot, self._applied_torque_state()])
         x_trans = np.concatenate([state.p_m, state.v_mps])
         if self.with_lag:
             x_trans = np.concatenate([x_trans, self.estimator.F_a])

@@ -191,7 +191,7 @@ def terminal_sets(scenario, model, plan: PlanLimits) -> tuple[TerminalSet, Termi
         math.radians(lim.tilt_max_deg),
         max(tilt_rad(r.R) for r in refs),
         ref_rates=[(r.w_radps, r.dw_radps2) for r in refs[::step]],
-        x_next=rotational_ocp(disturbance=False).fn("x_next"),
+        x_next=rotational_ocp(disturbance=False, lag=False).fn("x_next"),
     )
     scale = terminal_force_scale(scenario, model, plan, [r.R for r in refs[::step]], rot)
     obstacle_d = tuple(

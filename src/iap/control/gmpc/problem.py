@@ -3,8 +3,10 @@
 One source for every solver that uses it (the acados controller, the IPOPT reference
 and the benchmarks). The problem separates into two channels:
 
-- rotational: x = (R0 row-major (9), w0 (3)), u = tau0 (N m, body);
-- translational: x = (p0 (3), v0 (3), world NED), u = F = R0 F0 (N, world).
+- rotational: x = (R0 row-major (9), w0 (3), tau_a (3)), u = tau0 (N m, body);
+- translational: x = (p0 (3), v0 (3), F_a (3), world NED), u = F = R0 F0 (N, world);
+  tau_a and F_a are the applied wrench of the identified actuator lag (the paper's
+  model, without them, is kept for the certification and the benchmarks).
 
 With U read in the world frame (the default) the two are fully decoupled: the
 dynamics, the costs N_r, N_t, V_r, V_t and every constraint involve one channel only.
@@ -60,7 +62,8 @@ from iap.control.gmpc.layout import ParamLayout
 
 NX_ROT, NU_ROT, NX_TRANS, NU_TRANS = 12, 3, 6, 3
 NX_TRANS_LAG = 9  # (p0, v0, F_a): with the actuator lag
-N_LEAD_ROWS = 6  # +-(F - F_a) <= lead, per world axis
+NX_ROT_LAG = 15  # (R0, w0, tau_a): with the actuator lag
+N_LEAD_ROWS = 6  # +-(F - F_a) <= lead per world axis; +-(tau - tau_a) <= lead per body axis
 N_TORQUE_FACETS, N_SPEED_FACETS, N_FORCE_SIDES = 42, 32, 16
 TILT_STATE_INDEX = 8  # R0[2, 2] = e3^T R0 e3 in the row-major state
 
@@ -129,12 +132,20 @@ class ChannelOcp:
         return self._fns[name]
 
 
-def rotational_ocp(disturbance: bool = True) -> ChannelOcp:
-    """The attitude channel: x = (R0, w0), u = tau0; parameters per stage.
+def rotational_ocp(disturbance: bool = True, lag: bool = True) -> ChannelOcp:
+    """The attitude channel: x = (R0, w0[, tau_a]), u = tau0 (commanded); parameters per
+    stage.
 
     ``disturbance``: the model carries the observer's body torque estimate d_tau
-    (M_t w' = tau0 + d_tau - w x M_t w); False gives the paper's nominal model (the
-    terminal-set certification and the benchmark formulations use it).
+    (M_t w' = tau_a + d_tau - w x M_t w); ``lag``: the state carries the applied torque
+    tau_a, which follows the command through the identified first-order lag per body
+    axis (:mod:`iap.control.actuator_lag`), exactly for tau held over dt:
+        tau_a(s) = tau + (tau_a - tau) exp(-s / tau_T),   tau_a+ = tau_a(dt)
+    (RK4 reads it at s = 0, dt/2, dt). Rows, numbers set at run time: the command in
+    U's torque polytope (D u), the applied torque in the same polytope (C x, stages
+    1..N-1) and N_LEAD_ROWS rows |tau - tau_a|_inf <= lead. Both False give the paper's
+    nominal model (the terminal-set certification and the benchmark formulations use
+    it): the torque acts at once and only the command rows exist.
     """
     lay = (
         ParamLayout()
@@ -149,7 +160,9 @@ def rotational_ocp(disturbance: bool = True) -> ChannelOcp:
     )
     if disturbance:
         lay.add("d_tau", 3)  # the observer's torque estimate (body, N m)
-    x = ca.SX.sym("x_rot", NX_ROT)
+    if lag:
+        lay.add("tau_T", 3)  # lag time constants per body axis (s)
+    x = ca.SX.sym("x_rot", NX_ROT_LAG if lag else NX_ROT)
     u = ca.SX.sym("tau", NU_ROT)
     p = ca.SX.sym("p_rot", lay.size)
     P = lay.split(p)
@@ -159,18 +172,23 @@ def rotational_ocp(disturbance: bool = True) -> ChannelOcp:
     M_inv = ca.reshape(P["M_inv"], 3, 3).T
     R_ref = ca.reshape(P["R_ref"], 3, 3).T
     dt, k1, h11 = P["dt"], P["k1"], P["h11"]
-    tau_total = u + P["d_tau"] if disturbance else u
+    d_tau = P["d_tau"] if disturbance else ca.DM.zeros(3)
+    if lag:
+        gap = x[12:15] - u
+        applied = [u + gap * ca.exp(-s / P["tau_T"]) for s in (0.0, dt / 2, dt)]
+    else:
+        applied = [u, u, u]
 
-    def wdot(wv):
-        return ca.mtimes(M_inv, tau_total - ca.cross(wv, ca.mtimes(M, wv)))
+    def wdot(wv, tau_a):
+        return ca.mtimes(M_inv, tau_a + d_tau - ca.cross(wv, ca.mtimes(M, wv)))
 
-    k_1 = wdot(w)
-    k_2 = wdot(w + dt / 2 * k_1)
-    k_3 = wdot(w + dt / 2 * k_2)
-    k_4 = wdot(w + dt * k_3)
+    k_1 = wdot(w, applied[0])
+    k_2 = wdot(w + dt / 2 * k_1, applied[1])
+    k_3 = wdot(w + dt / 2 * k_2, applied[1])
+    k_4 = wdot(w + dt * k_3, applied[2])
     w_next = w + dt / 6 * (k_1 + 2 * k_2 + 2 * k_3 + k_4)
     R_next = ca.mtimes(R, cayley_sx(dt * (w + w_next) / 2))
-    x_next = ca.vertcat(row_major(R_next), w_next)
+    x_next = ca.vertcat(row_major(R_next), w_next, *([applied[2]] if lag else []))
 
     R_e = ca.mtimes(R_ref.T, R)
     e_R = 0.5 * vee_sx(R_e - R_e.T)
@@ -195,7 +213,7 @@ def rotational_ocp(disturbance: bool = True) -> ChannelOcp:
         h_e,
         [0],
         bx_idx=[TILT_STATE_INDEX],
-        ng=N_TORQUE_FACETS,
+        ng=N_TORQUE_FACETS * (2 if lag else 1) + (N_LEAD_ROWS if lag else 0),
     )
 
 

@@ -269,7 +269,7 @@ def _discrete_V_next(x_next, R_e, w, tau, M, k1, h11, dt) -> np.ndarray:
     """V_r after one MPC step with tau held, reference R_d = I (attitudes are R_e)."""
     from iap.control.gmpc.problem import rotational_ocp
 
-    lay = rotational_ocp(disturbance=False).layout
+    lay = rotational_ocp(disturbance=False, lag=False).layout
     p = lay.pack(
         R_ref=np.eye(3),
         w_ref=np.zeros(3),
