@@ -23,7 +23,7 @@ import json
 import logging
 import os
 import time
-from ctypes import POINTER, c_char_p, c_double, c_int, c_void_p
+from ctypes import c_char_p, c_int, c_void_p
 from pathlib import Path
 
 import numpy as np
@@ -201,19 +201,27 @@ class AcadosChannelSolver:
         self._cost_set = lib.ocp_nlp_cost_model_set
         self._cost_set.argtypes = [c_void_p, c_void_p, c_void_p, c_int, c_char_p, c_void_p]
         self._params = getattr(lib, f"{self.name}_acados_update_params")
-        self._params.argtypes = [c_void_p, c_int, POINTER(c_double), c_int]
+        self._params.argtypes = [c_void_p, c_int, c_void_p, c_int]
         self._solve = getattr(lib, f"{self.name}_acados_solve")
         self._solve.argtypes = [c_void_p]
         self._solve.restype = c_int
         self._s = s
+        # the hot path's buffers: one row per stage, addresses taken once (a ctypes
+        # pointer per call cost more than the copy into the buffer)
+        N, npar = self.N, self.ch.p.shape[0]
+        self._X, self._U = np.empty((N + 1, self.nx)), np.empty((N, self.nu))
+        self._P = np.empty((N + 1, npar))
+        self._X_at = [self._X[i].ctypes.data for i in range(N + 1)]
+        self._U_at = [self._U[i].ctypes.data for i in range(N)]
+        self._P_at = [self._P[i].ctypes.data for i in range(N + 1)]
 
     @staticmethod
     def _ptr(a: np.ndarray):
         return a.ctypes.data_as(c_void_p)
 
     def set_params(self, stage: int, p: np.ndarray) -> None:
-        p = np.ascontiguousarray(p, dtype=float)
-        self._params(self._capsule, stage, p.ctypes.data_as(POINTER(c_double)), p.size)
+        self._P[stage] = p
+        self._params(self._capsule, stage, self._P_at[stage], self._P.shape[1])
 
     def set_x0(self, x0: np.ndarray) -> None:
         x0 = np.ascontiguousarray(x0, dtype=float)
@@ -231,12 +239,12 @@ class AcadosChannelSolver:
 
     def set_iterate(self, X: np.ndarray, U: np.ndarray) -> None:
         """Initial guess: X (N+1, nx), U (N, nu)."""
-        X = np.ascontiguousarray(X, dtype=float)
-        U = np.ascontiguousarray(U, dtype=float)
-        for i in range(self.N + 1):
-            self._out_set(self._config, self._dims, self._out, i, b"x", self._ptr(X[i]))
-        for i in range(self.N):
-            self._out_set(self._config, self._dims, self._out, i, b"u", self._ptr(U[i]))
+        self._X[:], self._U[:] = X, U
+        out_set, c, d, o = self._out_set, self._config, self._dims, self._out
+        for i, at in enumerate(self._X_at):
+            out_set(c, d, o, i, b"x", at)
+        for i, at in enumerate(self._U_at):
+            out_set(c, d, o, i, b"u", at)
 
     def reset_memory(self) -> None:
         """Forget the iterate and the QP solver's warm start (after a failed solve)."""
@@ -246,13 +254,12 @@ class AcadosChannelSolver:
         return int(self._solve(self._capsule))
 
     def get_iterate(self) -> tuple[np.ndarray, np.ndarray]:
-        X = np.empty((self.N + 1, self.nx))
-        U = np.empty((self.N, self.nu))
-        for i in range(self.N + 1):
-            self._out_get(self._config, self._dims, self._out, i, b"x", self._ptr(X[i]))
-        for i in range(self.N):
-            self._out_get(self._config, self._dims, self._out, i, b"u", self._ptr(U[i]))
-        return X, U
+        out_get, c, d, o = self._out_get, self._config, self._dims, self._out
+        for i, at in enumerate(self._X_at):
+            out_get(c, d, o, i, b"x", at)
+        for i, at in enumerate(self._U_at):
+            out_get(c, d, o, i, b"u", at)
+        return self._X.copy(), self._U.copy()
 
     def get_u0(self) -> np.ndarray:
         u = np.empty(self.nu)

@@ -250,6 +250,8 @@ class GmpcController(OuterController):
             self._fixed_rot["tau_T"] = self.lag.torque_s
         for j, (c, rho) in enumerate(self.plan.obstacles):
             self._fixed_trans[f"obstacle{j}"] = np.concatenate([c, [rho]])
+        self._rot_params = self.rot_ocp.layout.template(**self._fixed_rot)
+        self._trans_params_base = self.trans_ocp.layout.template(**self._fixed_trans)
 
     def _align_polytopes(self, direction: np.ndarray) -> None:
         """Turn the speed polytope (and the force polygon) so that a vertex, where they
@@ -352,13 +354,8 @@ class GmpcController(OuterController):
         extra = {} if R_body is None else {"R_body": R_body}
         if self.with_lag:
             extra["d_F"] = self.estimator.d_F
-        return self.trans_ocp.layout.pack(
-            p_ref=r.p_m,
-            v_ref=r.v_mps,
-            a_ref=r.a_mps2,
-            F_prev=self._F_prev,
-            **extra,
-            **self._fixed_trans,
+        return self._trans_params_base.pack(
+            p_ref=r.p_m, v_ref=r.v_mps, a_ref=r.a_mps2, F_prev=self._F_prev, **extra
         )
 
     def _reference_unchanged(self, refs: list[Reference]) -> bool:
@@ -372,11 +369,9 @@ class GmpcController(OuterController):
         return same
 
     def _set_rot_params(self, refs: list[Reference]) -> None:
-        lr = self.rot_ocp.layout
+        d_tau = self.estimator.d_T
         for i, r in enumerate(refs):
-            self.rot.set_params(
-                i, lr.pack(R_ref=r.R, w_ref=r.w_radps, d_tau=self.estimator.d_T, **self._fixed_rot)
-            )
+            self.rot.set_params(i, self._rot_params.pack(R_ref=r.R, w_ref=r.w_radps, d_tau=d_tau))
 
     def _set_trans_params(self, refs: list[Reference], X_rot_plan=None) -> None:
         """Every stage; with U in the body frame, the planned attitude goes along."""

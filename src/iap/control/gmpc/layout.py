@@ -32,6 +32,10 @@ class ParamLayout:
         """Split a flat vector or CasADi symbol into its named blocks."""
         return {name: p[sl] for name, sl in self.slices().items()}
 
+    def template(self, **fixed) -> ParamTemplate:
+        """A packer with the ``fixed`` blocks filled once (see :class:`ParamTemplate`)."""
+        return ParamTemplate(self, fixed)
+
     def pack(self, **values) -> np.ndarray:
         """The flat vector from named values (each flattened row-major); all required."""
         out = np.empty(self.size)
@@ -44,4 +48,31 @@ class ParamLayout:
             if v.size != s.stop - s.start:
                 raise ValueError(f"parameter block {name!r}: expected {s.stop - s.start} values")
             out[s] = v
+        return out
+
+
+class ParamTemplate:
+    """The blocks that never change packed once; ``pack`` fills the others into a
+    copy (what the controller calls per stage and step: the same vector as
+    ``ParamLayout.pack`` with all blocks, for a fraction of the time)."""
+
+    def __init__(self, layout: ParamLayout, fixed: dict):
+        self._slices = layout.slices()
+        unknown = set(fixed) - set(self._slices)
+        if unknown:
+            raise KeyError(f"parameter blocks unknown: {sorted(unknown)}")
+        self.free = [name for name in self._slices if name not in fixed]
+        self._base = layout.pack(**fixed, **{n: np.zeros(self._size(n)) for n in self.free})
+
+    def _size(self, name: str) -> int:
+        s = self._slices[name]
+        return s.stop - s.start
+
+    def pack(self, **values) -> np.ndarray:
+        """Every block not fixed, by name (flattened row-major); all required."""
+        if len(values) != len(self.free) or set(values) != set(self.free):
+            raise KeyError(f"expected the parameter blocks {self.free}, got {sorted(values)}")
+        out = self._base.copy()
+        for name, v in values.items():
+            out[self._slices[name]] = np.ravel(v)
         return out
