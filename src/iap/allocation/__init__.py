@@ -16,16 +16,11 @@ ALLOCATORS: dict[str, type[Allocator]] = {
 }
 
 
-def make_allocator(config, model, rotation_lead_s: float = 0.0) -> Allocator:
-    """The allocator the scenario's ``[allocation]`` table names, for ``model``;
-    ``rotation_lead_s``: see :attr:`Allocator.rotation_lead_s` (the caller knows the
-    sub-UAVs' identified lag; 0 when ``config.rotation_lead`` is off)."""
+def make_allocator(config, model) -> Allocator:
+    """The allocator the scenario's ``[allocation]`` table names, for ``model``."""
     if config.kind == ConstrainedAllocator.kind:
-        a: Allocator = ConstrainedAllocator(model, torque_weight=config.torque_weight)
-    else:
-        a = ALLOCATORS[config.kind](model)
-    a.rotation_lead_s = rotation_lead_s if config.rotation_lead else 0.0
-    return a
+        return ConstrainedAllocator(model, torque_weight=config.torque_weight)
+    return ALLOCATORS[config.kind](model)
 
 
 __all__ = ["ALLOCATORS", "Allocation", "Allocator", "make_allocator"]

@@ -7,14 +7,6 @@ d_i = -f_i / |f_i|, and the commanded attitude is the rotation of least angle fr
 the MP's attitude that takes e3 to d_i (zero twist: the yaw that keeps the sub-UAV's
 rotation relative to the MP minimal), R_i = R0 exp(theta_i a_i^).
 
-Rotation lead: each sub-UAV turns to R_i with its attitude loop's lag tau_h, while
-the MP goes on turning at w0; the thrust axis then trails d_i in the MP frame by about
-|w0| tau_h (10 deg at 2.5 rad/s and 73 ms), at the joint-cone edge a contact. With
-``rotation_lead_s`` = tau_h (the identified lag, :mod:`iap.control.actuator_lag`) the
-command is made for the MP's attitude that far ahead, R0 exp(tau_h w0^) in place of
-R0: for a steady rate the axis arrives where the MP will be (docs/gmpc.md, "Rotation
-lead").
-
 A failed sub-UAV can be excluded (f_j = 0, commanded zero thrust) while the remaining
 joints keep rank(B) = 6, i.e. at least three of them are not collinear (PAPER-NOTES);
 one that comes back is re-admitted with ``include`` (the bus's re-admission rule is in
@@ -33,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from iap.model.platform import PlatformModel
-from iap.so3 import exp_so3, rotation_minimal_from_e3
+from iap.so3 import rotation_minimal_from_e3
 
 # Below this thrust (N) the direction of f_i is meaningless: keep the sub-UAV level.
 _MIN_DIRECTION_THRUST_N = 1e-6
@@ -53,7 +45,6 @@ class Allocation:
 
 class Allocator(ABC):
     kind = ""
-    rotation_lead_s = 0.0  # see the module doc; set by make_allocator
 
     def __init__(self, model: PlatformModel):
         self.model = model
@@ -106,15 +97,9 @@ class Allocator(ABC):
         f[self.kept] = self._forces_kept(np.asarray(u0_body, dtype=float)).reshape(-1, 3)
         return f
 
-    def allocate(
-        self, u0_body: np.ndarray, R0: np.ndarray, w0_body: np.ndarray | None = None
-    ) -> Allocation:
-        """f_i and the sub-UAV commands for u0 (body) at the MP attitude R0; with the
-        MP's body rate ``w0_body`` the commands lead by ``rotation_lead_s``."""
+    def allocate(self, u0_body: np.ndarray, R0: np.ndarray) -> Allocation:
         m = self.model
         f = self.forces(u0_body)
-        if w0_body is not None and self.rotation_lead_s > 0.0:
-            R0 = R0 @ exp_so3(self.rotation_lead_s * np.asarray(w0_body, dtype=float))
         T = np.linalg.norm(f, axis=1)
         R_cmd = np.empty((m.n, 3, 3))
         angle = np.zeros(m.n)

@@ -505,12 +505,6 @@ class AllocationConfig(_Strict):
             description="Torque against force weight in the closest producible wrench [N^2/(N m)^2]"
         ),
     ] = 100.0
-    # Command each sub-UAV for the MP's attitude one identified thrust-axis lag ahead,
-    # R0 exp(tau_h w0^), so its axis does not trail the turning MP (iap.allocation.base)
-    rotation_lead: Annotated[
-        StrictBool,
-        Field(description="Lead the sub-UAV attitude commands by their identified lag [-]"),
-    ] = True
 
 
 class SubUavControl(_Strict):

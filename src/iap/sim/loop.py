@@ -22,7 +22,6 @@ from pathlib import Path
 import numpy as np
 
 from iap.allocation import make_allocator
-from iap.control.actuator_lag import identify_actuator_lag
 from iap.control.base import PlatformState, Reference
 from iap.control.registry import make_controller
 from iap.control.sub_uav_attitude import SubUavAttitudeController
@@ -102,10 +101,7 @@ class Simulation:
                 csc.limits, c_model.mass_total_kg, c_model.gravity_mps2
             )
         self.controller = make_controller(csc.controller.kind, csc, c_model, c_bounds)
-        lead_s = (
-            identify_actuator_lag(csc, c_model).force_s[0] if csc.allocation.rotation_lead else 0.0
-        )
-        self.allocator = make_allocator(csc.allocation, c_model, float(lead_s))
+        self.allocator = make_allocator(csc.allocation, c_model)
         self.attitude = SubUavAttitudeController(
             c_model.sub_inertia_kgm2,
             self.model.sub_torque_max_nm,
@@ -219,7 +215,7 @@ class Simulation:
                         state.x[6:9].copy(),
                     )
                     out = self.controller.compute(ps, ref)
-                    alloc = self.allocator.allocate(out.u0_body, state.R[0], state.x[6:9])
+                    alloc = self.allocator.allocate(out.u0_body, state.R[0])
                     thrust_cmd, R_cmd = alloc.thrust_n, alloc.attitude_cmd
                     if on_setpoints is not None:
                         on_setpoints(t, R_cmd, thrust_cmd)
