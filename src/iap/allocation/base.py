@@ -48,7 +48,9 @@ class Allocator(ABC):
 
     def __init__(self, model: PlatformModel):
         self.model = model
+        self.model_full = model  # self.model with the cones narrowed: set_cone_margin
         self.excluded: list[int] = []  # sub-UAV indices from 0
+        self.fixed_force_body_n: dict[int, np.ndarray] = {}  # excluded, still pushing
         self.kept = np.arange(model.n)
         self._rebuild()
 
@@ -61,12 +63,18 @@ class Allocator(ABC):
         B_r = self.model.allocation_matrix[:, self._kept_columns([*self.excluded, index])]
         return B_r.shape[1] >= 6 and np.linalg.matrix_rank(B_r) == 6
 
-    def exclude(self, index: int) -> bool:
-        """Leave sub-UAV ``index`` out of the allocation; False if B would lose rank 6."""
+    def exclude(self, index: int, fixed_force_body_n=None) -> bool:
+        """Leave sub-UAV ``index`` out of the allocation; False if B would lose rank 6.
+
+        ``fixed_force_body_n``: the force it still pushes with (3,), body frame (a motor
+        stuck at a thrust: iap.faults); the others then produce u0 less its wrench.
+        Default: none (f = 0)."""
         if index in self.excluded:
             return True
         if not self.can_exclude(index):
             return False
+        if fixed_force_body_n is not None:
+            self.fixed_force_body_n[index] = np.asarray(fixed_force_body_n, dtype=float)
         self.excluded.append(index)
         self.kept = np.array([i for i in range(self.model.n) if i not in self.excluded])
         self._rebuild()
@@ -78,9 +86,19 @@ class Allocator(ABC):
         if index not in self.excluded:
             return False
         self.excluded.remove(index)
+        self.fixed_force_body_n.pop(index, None)
         self.kept = np.array([i for i in range(self.model.n) if i not in self.excluded])
         self._rebuild()
         return True
+
+    def set_cone_margin(self, margin_rad: float) -> None:
+        """Keep every sub-UAV ``margin_rad`` inside its joint cone from now on (after a
+        reconfiguration the rest work at their cones; iap.faults). 0: the full cones.
+        The outside-cone flags stay against the full cones."""
+        from iap.model.active_set import reduced_model
+
+        self.model = reduced_model(self.model_full, [], None, margin_rad)
+        self._rebuild()
 
     # ---- the allocation ---------------------------------------------------------------
     @abstractmethod
@@ -92,13 +110,17 @@ class Allocator(ABC):
         """(3 len(kept),) forces of the kept sub-UAVs for u0."""
 
     def forces(self, u0_body: np.ndarray) -> np.ndarray:
-        """(n, 3) f, excluded sub-UAVs at zero."""
+        """(n, 3) f, excluded sub-UAVs at zero (or at their fixed force)."""
         f = np.zeros((self.model.n, 3))
-        f[self.kept] = self._forces_kept(np.asarray(u0_body, dtype=float)).reshape(-1, 3)
+        u = np.asarray(u0_body, dtype=float)
+        for i, f_i in self.fixed_force_body_n.items():  # what a stuck sub-UAV still pushes
+            f[i] = f_i
+            u = u - self.model.allocation_matrix[:, 3 * i : 3 * i + 3] @ f_i
+        f[self.kept] = self._forces_kept(u).reshape(-1, 3)
         return f
 
     def allocate(self, u0_body: np.ndarray, R0: np.ndarray) -> Allocation:
-        m = self.model
+        m = self.model_full
         f = self.forces(u0_body)
         T = np.linalg.norm(f, axis=1)
         R_cmd = np.empty((m.n, 3, 3))

@@ -129,6 +129,52 @@ def final_motion(sc, traj: dict[str, np.ndarray]) -> tuple[float, float | None]:
     return float(np.linalg.norm(v)), float(np.degrees(np.linalg.norm(w)))
 
 
+def input_violation_series(tr: dict[str, np.ndarray], bounds: WrenchBounds) -> np.ndarray:
+    """Per row: the largest excess of the applied wrench (u_app_*) over any bound of U
+    (0 inside; :meth:`WrenchBounds.violation`)."""
+    cols = [f"u_app_{s}" for s in ("fx_n", "fy_n", "fz_n", "tx_nm", "ty_nm", "tz_nm")]
+    out = np.zeros(len(tr["t_s"]))
+    for j in range(len(out)):
+        q = [tr["q_w"][j], tr["q_x"][j], tr["q_y"][j], tr["q_z"][j]]
+        u_app = np.array([tr[c][j] for c in cols])
+        out[j] = bounds.violation(u_app, matrix_from_quat_wxyz(q))
+    return out
+
+
+def max_input_violation_between(
+    tr: dict[str, np.ndarray], bounds: WrenchBounds, t_from_s: float, t_to_s: float = math.inf
+) -> float:
+    """max_input_violation over the rows with t_from_s <= t_s <= t_to_s (0 if none)."""
+    t = tr["t_s"]
+    window = (t >= t_from_s) & (t <= t_to_s)
+    if not window.any():
+        return 0.0
+    sub = {k: v[window] for k, v in tr.items()}
+    return float(np.max(input_violation_series(sub, bounds)))
+
+
+def violation_episode(
+    tr: dict[str, np.ndarray], bounds: WrenchBounds, t_from_s: float, tol: float = 0.01
+) -> dict:
+    """From t_from_s on, the first stretch of rows with the applied wrench beyond U by
+    more than ``tol``: its start, end, length and largest excess (None if none)."""
+    t = tr["t_s"]
+    v = input_violation_series(tr, bounds)
+    idx = np.flatnonzero((t >= t_from_s) & (v > tol))
+    if len(idx) == 0:
+        return {"start_s": None, "end_s": None, "duration_s": 0.0, "max": 0.0}
+    j0 = j1 = idx[0]
+    while j1 + 1 < len(t) and v[j1 + 1] > tol:
+        j1 += 1
+    end = float(t[j1 + 1]) if j1 + 1 < len(t) else float(t[j1])
+    return {
+        "start_s": float(t[j0]),
+        "end_s": end,
+        "duration_s": end - float(t[j0]),
+        "max": float(v[j0 : j1 + 1].max()),
+    }
+
+
 def _finite_or_none(x: float | None) -> float | None:
     return None if x is None or not math.isfinite(x) else float(x)
 
@@ -150,19 +196,16 @@ def summarize(result, model, bounds: WrenchBounds) -> dict:
             float(np.min(np.linalg.norm(p - np.array(o.center_m), axis=1) - o.radius_m))
             for o in sc.obstacle
         )
-    violation = 0.0
-    for j in range(len(t)):
-        q = [tr["q_w"][j], tr["q_x"][j], tr["q_y"][j], tr["q_z"][j]]
-        u_app = np.array(
-            [tr[f"u_app_{s}"][j] for s in ("fx_n", "fy_n", "fz_n", "tx_nm", "ty_nm", "tz_nm")]
-        )
-        violation = max(violation, bounds.violation(u_app, matrix_from_quat_wxyz(q)))
+    violation = 0.0 if empty else float(np.max(input_violation_series(tr, bounds)))
     joints = np.stack([tr[f"joint{i}_deg"] for i in range(1, n + 1)], axis=1)
     thrusts = np.stack([tr[f"thrust{i}_n"] for i in range(1, n + 1)], axis=1)
     status, message = _status(result, tr, settle, pos_err, att_err)
     bus = getattr(result, "bus", None)
     if bus is not None:
         message += faults_text(bus.get("faults", []))
+    motor = getattr(result, "faults", None)
+    motor_records = [] if motor is None else motor["records"]
+    message += faults_text(motor_records, "motor faults")
 
     def stat(fn, arr):
         return None if empty else _finite_or_none(float(fn(arr)))
@@ -204,20 +247,22 @@ def summarize(result, model, bounds: WrenchBounds) -> dict:
     if result.controller_stats is not None:
         summary["solver"] = result.controller_stats
     bus = getattr(result, "bus", None)
-    summary["faults"] = [] if bus is None else bus.get("faults", [])
+    summary["faults"] = ([] if bus is None else bus.get("faults", [])) + motor_records
+    if motor is not None and motor.get("detector") is not None:
+        summary["fault_detection"] = motor["detector"] | {"reactions": motor["reactions"]}
     if bus is not None:
         summary["bus"] = bus
     return summary
 
 
-def faults_text(faults: list[dict]) -> str:
-    """The bus faults of a run in one clause ('' when none)."""
+def faults_text(faults: list[dict], what: str = "bus faults") -> str:
+    """The faults of a run in one clause ('' when none); ``what`` names them."""
     items = []
     for f in faults:
         node = f["node"] if not isinstance(f["node"], int) else f"sub-UAV {f['node']}"
         det = "" if f["detected_at_s"] is None else f", detected at {f['detected_at_s']:.3f} s"
         items.append(f"{f['injected']} ({node}{det}): {f['reaction']}")
-    return "; bus faults: " + " | ".join(items) if items else ""
+    return f"; {what}: " + " | ".join(items) if items else ""
 
 
 def landed(sc, tr, descent: dict | None) -> tuple[bool, str]:
@@ -258,6 +303,9 @@ def _status(result, tr, settle, pos_err, att_err) -> tuple[str, str]:
         return "lost_control", lost
     bus = getattr(result, "bus", None)
     descent = None if bus is None else bus.get("descent")
+    motor = getattr(result, "faults", None)
+    if descent is None and motor is not None:
+        descent = motor.get("descent")
     if descent is not None:
         ok, text = landed(sc, tr, descent)
         return ("landed", f"landed: {text}") if ok else ("lost_control", f"lost control: {text}")

@@ -17,22 +17,18 @@ sub-UAVs apply a group at the next loop instant (one inner period after the idea
 link).
 
 Reaction to a sub-UAV the master's detector holds DEAD (docs/swarmlink.md, "Failure
-detection and reaction"): it is excluded from the allocation
-(:meth:`iap.allocation.Allocator.exclude`) when the rest keep rank(B) = 6 AND can hold
-hover -- the SOCP of :func:`iap.model.capability.solve_max_alpha` with the remaining
-sub-UAVs produces HOVER_THRUST_MARGIN x the weight level and +-HOVER_TORQUE_PROBE_NM
-about every axis on top; otherwise a controlled descent: the loop's reference becomes
-a level descent at ``descent_speed_mps`` (NED +z) from where the platform is
-(:meth:`BusLink.reference`), flown by the outer controller with every sub-UAV; it is
-final (re-admission does not end it). A DEAD sub-UAV that the detector re-admits is
-put back into the allocation (:meth:`iap.allocation.Allocator.include`).
+detection and reaction"): the same path as a detected motor fault,
+:class:`iap.faults.reconfigure.Reconfiguration` -- excluded from the allocation and the
+controller rebuilt when the rest keep rank(B) = 6 AND can hold hover
+(:func:`~iap.faults.reconfigure.remaining_can_hover`), otherwise a controlled descent
+(level, at ``descent_speed_mps``, NED +z, from where the platform is; final:
+re-admission does not end it). A DEAD sub-UAV that the detector re-admits is put back
+(:meth:`iap.faults.reconfigure.Reconfiguration.readmit`).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import logging
-import math
 from dataclasses import asdict
 
 import numpy as np
@@ -47,19 +43,15 @@ from iap.bus.secoc import BROADCAST_KEY, SecOC
 from iap.bus.timing import BusTiming
 from iap.control.base import Reference
 from iap.errors import ScenarioError
-from iap.model.capability import solve_max_alpha
-from iap.so3 import exp_so3, log_so3
+from iap.faults.reconfigure import (  # noqa: F401  (HOVER_*: imported from here by tests)
+    HOVER_THRUST_MARGIN,
+    HOVER_TORQUE_PROBE_NM,
+    Reconfiguration,
+    remaining_can_hover,
+)
 
 LOG = logging.getLogger("iap.bus")
 MAX_EVENTS_IN_SUMMARY = 200
-# Exclusion needs the remaining sub-UAVs to hold hover with margin: produce this many
-# times the weight (level) ...
-HOVER_THRUST_MARGIN = 1.1
-# ... and, on top of it, this torque (N m) about each body axis, both signs.
-HOVER_TORQUE_PROBE_NM = 1.0
-# Controlled descent: the reference blends from the platform's motion to the level
-# descent over this time (s).
-DESCENT_BLEND_S = 1.0
 
 
 def percentiles(x) -> dict:
@@ -89,36 +81,6 @@ def node_config(cfg) -> NodeConfig:
     )
 
 
-def remaining_can_hover(model, excluded) -> tuple[bool, str]:
-    """Can the sub-UAVs not in ``excluded`` hold the platform level (see the module doc)?"""
-    out = np.zeros(model.n, dtype=bool)
-    out[list(excluded)] = True
-    if out.all():
-        return False, "no sub-UAV left"
-    rest = dataclasses.replace(
-        model,
-        thrust_min_n=np.where(out, 0.0, model.thrust_min_n),
-        thrust_max_n=np.where(out, 0.0, model.thrust_max_n),
-    )
-    u_h = np.array([0.0, 0.0, -HOVER_THRUST_MARGIN * model.hover_thrust_total_n, 0, 0, 0])
-    for k in range(3):
-        for sign in (1.0, -1.0):
-            u = u_h.copy()
-            u[3 + k] = sign * HOVER_TORQUE_PROBE_NM
-            alpha, _ = solve_max_alpha(rest, u_h, u)
-            if not math.isfinite(alpha):
-                return False, (
-                    f"the rest cannot produce {HOVER_THRUST_MARGIN:g} x the weight "
-                    f"({HOVER_THRUST_MARGIN * model.hover_thrust_total_n:.1f} N)"
-                )
-            if alpha < 1.0:
-                return False, (
-                    f"the rest cannot add {HOVER_TORQUE_PROBE_NM:g} N m about body axis "
-                    f"{'xyz'[k]} at {HOVER_THRUST_MARGIN:g} x hover"
-                )
-    return True, ""
-
-
 def bus_timing(cfg) -> BusTiming:
     return BusTiming(cfg.kind == "fd", float(cfg.nominal_bitrate_bps), float(cfg.data_bitrate_bps))
 
@@ -126,9 +88,12 @@ def bus_timing(cfg) -> BusTiming:
 class BusLink:
     """Master and n slaves on one simulated bus, stepped by the simulation loop."""
 
-    def __init__(self, cfg, model, step_s: float, seed: int = 0, allocator=None):
+    def __init__(
+        self, cfg, model, step_s: float, seed: int = 0, allocator=None, reconfiguration=None
+    ):
         """``allocator``: the loop's allocator, from which failed sub-UAVs are excluded
-        (default: a minimum-norm one)."""
+        (default: a minimum-norm one); ``reconfiguration``: the loop's reaction to a
+        failed sub-UAV (default: one over ``allocator`` with no controller to rebuild)."""
         if 1.0 / cfg.setpoint_rate_hz < step_s - 1e-12:
             raise ScenarioError(
                 "bus.setpoint_rate_hz",
@@ -155,8 +120,15 @@ class BusLink:
         self.excluded_sub_uavs: list[int] = []
         self.readmitted_sub_uavs: list[int] = []
         self.exclusion_impossible = False
-        self.descent: dict | None = None  # the controlled descent, once commanded
+        self.reconfiguration = reconfiguration or Reconfiguration(
+            model, self.allocator, None, cfg.descent_speed_mps
+        )
         self.t_s = 0.0
+
+    @property
+    def descent(self) -> dict | None:
+        """The controlled descent, once commanded (by this bus or a motor fault)."""
+        return self.reconfiguration.descent
 
     # ---- construction on the first step (slaves start at the trim setpoints) -------------
     def _faulty(self, name: str, spec: FaultSpec, k: int) -> FaultyBus:
@@ -267,67 +239,34 @@ class BusLink:
         return thrust, R
 
     def _react_to_failures(self, t_s: float) -> None:
+        rc = self.reconfiguration
         for a in list(self._handled_failed):
             if a not in self.master.failed:  # re-admitted by the detector
                 self._handled_failed.discard(a)
-                if a in self.allocator.excluded and self.allocator.include(a):
+                if rc.readmit(a):
                     self.readmitted_sub_uavs.append(a + 1)
                     self.master.event(t_s, "sub_uav_readmitted", f"sub-UAV {a + 1}")
         for a in self.master.failed:
             if a in self._handled_failed:
                 continue
             self._handled_failed.add(a)
-            if self.descent is not None:
+            if rc.descent is not None:
                 continue  # already descending: final
-            why = "exclude_failed = false"
             if self.cfg.exclude_failed:
-                if not self.allocator.can_exclude(a):
-                    why = "the rest cannot keep rank(B) = 6"
-                else:
-                    ok, why = remaining_can_hover(self.model, [*self.allocator.excluded, a])
-                    if ok and self.allocator.exclude(a):
-                        self.excluded_sub_uavs.append(a + 1)
-                        self.master.event(t_s, "sub_uav_excluded", f"sub-UAV {a + 1}")
-                        continue
+                r = rc.sub_uav_failed(t_s, a, "dead on the bus")
+            else:
+                r = rc.descend(t_s, a, "exclude_failed = false")
+            if r["reaction"] == "excluded":
+                self.excluded_sub_uavs.append(a + 1)
+                self.master.event(t_s, "sub_uav_excluded", r["detail"])
+                continue
             self.exclusion_impossible = True
-            self.descent = {"t_s": t_s, "cause": f"sub-UAV {a + 1}: {why}"}
-            self.master.event(
-                t_s,
-                "controlled_descent",
-                f"sub-UAV {a + 1}: {why}; descent at {self.cfg.descent_speed_mps:g} m/s",
-            )
+            self.master.event(t_s, "controlled_descent", f"sub-UAV {a + 1}: {r['detail']}")
 
     def reference(self, t_s: float, ref: Reference, p_com_m, v_com_mps, R0) -> Reference:
-        """The loop's reference: ``ref``, or once a controlled descent is commanded a
-        level descent at ``descent_speed_mps`` (NED +z) from where the platform was,
-        keeping its yaw. Over the first DESCENT_BLEND_S the reference velocity goes
-        linearly from the platform's to the descent's and the attitude from the
-        platform's to level (geodesic), so the commands do not jump."""
-        d = self.descent
-        if d is None:
-            return ref
-        if "p0" not in d:
-            yaw = math.atan2(R0[1, 0], R0[0, 0])
-            d["p0"] = np.array(p_com_m, dtype=float)
-            d["v0"] = np.array(v_com_mps, dtype=float)
-            d["R0"] = np.array(R0, dtype=float)
-            d["rot"] = log_so3(R0.T @ Rotation.from_euler("z", yaw).as_matrix())
-        T = DESCENT_BLEND_S
-        tau = max(0.0, t_s - d["t_s"])
-        v_d = np.array([0.0, 0.0, self.cfg.descent_speed_mps])
-        dv = v_d - d["v0"]
-        if tau < T:
-            s = tau / T
-            p = d["p0"] + d["v0"] * tau + dv * tau**2 / (2.0 * T)
-            return Reference(
-                p_m=p,
-                R=d["R0"] @ exp_so3(s * d["rot"]),
-                v_mps=d["v0"] + dv * s,
-                a_mps2=dv / T,
-                w_radps=d["rot"] / T,
-            )
-        p_T = d["p0"] + d["v0"] * T + dv * T / 2.0
-        return Reference(p_m=p_T + v_d * (tau - T), R=d["R0"] @ exp_so3(d["rot"]), v_mps=v_d)
+        """The loop's reference (a controlled descent replaces it; see
+        :meth:`iap.faults.reconfigure.Reconfiguration.reference`)."""
+        return self.reconfiguration.reference(t_s, ref, p_com_m, v_com_mps, R0)
 
     def finish(self, duration_s: float | None = None) -> dict:
         """End of the run: close the node buses and return :meth:`summary`."""
@@ -499,13 +438,7 @@ class BusLink:
             "excluded_sub_uavs": list(self.excluded_sub_uavs),
             "readmitted_sub_uavs": list(self.readmitted_sub_uavs),
             "exclusion_impossible": self.exclusion_impossible,
-            "descent": None
-            if self.descent is None
-            else {
-                "commanded_at_s": self.descent["t_s"],
-                "speed_mps": self.cfg.descent_speed_mps,
-                "cause": self.descent["cause"],
-            },
+            "descent": self.reconfiguration.descent_summary(),
             "faults": self.fault_records(),
             "counts": counts,
             "faults_injected": injected,

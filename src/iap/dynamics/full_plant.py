@@ -45,6 +45,9 @@ class PlantInputs:
     thrust_cmd_n: np.ndarray  # (n,) before saturation
     sub_torque_nm: np.ndarray  # (n, 3) each sub-UAV's body torque
     disturbance_body: np.ndarray = field(default_factory=lambda: np.zeros(6))  # (F, tau), MP body
+    # (n,) thrust targets of failed motors (iap.faults.injection), NaN where healthy;
+    # they bypass the saturation. None: every motor follows its command.
+    thrust_override_n: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -142,6 +145,9 @@ class FullPlant:
     def advance(self, state: PlantState, u: PlantInputs, dt: float, n_steps: int) -> PlantState:
         """Advance ``n_steps`` fixed steps with the inputs held (compiled loop)."""
         T_target = self.saturate_thrust(np.asarray(u.thrust_cmd_n, dtype=float))
+        if u.thrust_override_n is not None:
+            failed = np.isfinite(u.thrust_override_n)
+            T_target[failed] = u.thrust_override_n[failed]
         x = state.x
         if not self._has_lag.all():  # no lag: thrust follows the (saturated) command
             x = x.copy()

@@ -732,6 +732,93 @@ class BusConfig(_Strict):
         return self
 
 
+class MotorFault(_Strict):
+    """A sub-UAV's motor fault, injected in the plant (independent of the bus; docs/faults.md).
+
+    The plant's thrust of that sub-UAV stops following its command at ``at_s``:
+    ``thrust_lost`` spins down to 0 with the motor time constant; ``thrust_stuck`` holds
+    the thrust it had then (or ``stuck_thrust_n``). Its attitude loop keeps working
+    unless ``attitude_torque_lost``. Nothing in the controller reads this table: the
+    fault must be detected ([fault_detection]).
+    """
+
+    sub_uav: Annotated[
+        Annotated[int, Strict(), Field(ge=1)],
+        Field(description="The sub-UAV whose motor fails, numbered from 1 [-]"),
+    ]
+    at_s: Annotated[NonNegFloat, Field(description="When the motor fails [s]")]
+    kind: Annotated[
+        Literal["thrust_lost", "thrust_stuck"],
+        Field(description="thrust_lost (to 0 N) or thrust_stuck (held) [-]"),
+    ]
+    stuck_thrust_n: Annotated[
+        NonNegFloat | None,
+        Field(description="thrust_stuck: the thrust it sticks at; null: the thrust at at_s [N]"),
+    ] = None
+    attitude_torque_lost: Annotated[
+        StrictBool,
+        Field(description="The sub-UAV's attitude torque is lost too (a passive body) [-]"),
+    ] = False
+
+    @model_validator(mode="after")
+    def _stuck_only(self) -> MotorFault:
+        if self.stuck_thrust_n is not None and self.kind != "thrust_stuck":
+            raise cross_field_error(
+                "stuck_thrust_n", "null unless kind = 'thrust_stuck'", self.stuck_thrust_n
+            )
+        return self
+
+
+class FaultDetection(_Strict):
+    """Motor-fault detection from telemetry and the reconfiguration (docs/faults.md).
+
+    Each sub-UAV's measured thrust (telemetry) is compared with the thrust its
+    command should give through the known motor lag and saturation. A sub-UAV is
+    declared failed when |residual| stays above ``thrust_residual_n`` +
+    ``thrust_residual_fraction`` x the expected thrust for ``persistence_s``; the timer
+    is reset only when the residual falls below ``release_fraction`` x that threshold
+    (hysteresis). A declared motor fault is final.
+    """
+
+    enabled: Annotated[StrictBool, Field(description="Detect motor faults and reconfigure [-]")] = (
+        True
+    )
+    thrust_residual_n: Annotated[
+        PositiveFloat,
+        Field(description="Absolute part of the thrust-residual threshold [N]"),
+    ] = 2.0
+    thrust_residual_fraction: Annotated[
+        Annotated[float, Strict(), Field(ge=0.0, le=1.0)],
+        Field(description="Relative part of the threshold, x the expected thrust [-]"),
+    ] = 0.2
+    release_fraction: Annotated[
+        Annotated[float, Strict(), Field(gt=0.0, le=1.0)],
+        Field(description="Hysteresis: the timer resets below this x the threshold [-]"),
+    ] = 0.5
+    persistence_s: Annotated[
+        Annotated[float, Strict(), Field(gt=0.0, le=10.0)],
+        Field(description="How long the residual must stay over the threshold [s]"),
+    ] = 0.1
+    cone_margin_deg: Annotated[
+        Annotated[float, Strict(), Field(ge=0.0, le=30.0)],
+        Field(description="After an exclusion the rest are kept this far inside their cones [deg]"),
+    ] = 3.0
+    rebuild_mpc: Annotated[
+        StrictBool,
+        Field(description="Re-parametrise gmpc for the remaining sub-UAVs (false: exclusion only)"),
+    ] = True
+    descent_speed_mps: Annotated[
+        float,
+        Strict(),
+        Field(
+            gt=0.0,
+            le=3.0,
+            description="Controlled descent when the rest cannot hold hover; with a [bus], "
+            "bus.descent_speed_mps is used (NED +z) [m/s]",
+        ),
+    ] = 1.0
+
+
 class Scenario(_Strict):
     name: Annotated[str, Field(description="Scenario name (output folders are named after it)")]
     description: Annotated[str, Field(description="One-line description")] = ""
@@ -772,6 +859,14 @@ class Scenario(_Strict):
         BusConfig | None,
         Field(description="The Swarmlink CAN bus; absent: an ideal link (docs/swarmlink.md)"),
     ] = None
+    fault: Annotated[
+        list[MotorFault],
+        Field(description="Motor faults injected in the plant, at most one per sub-UAV"),
+    ] = []
+    fault_detection: Annotated[
+        FaultDetection,
+        Field(description="Motor-fault detection thresholds and reconfiguration (docs/faults.md)"),
+    ] = FaultDetection()
 
     @model_validator(mode="after")
     def _target_within_tilt(self) -> Scenario:
@@ -860,6 +955,28 @@ class Scenario(_Strict):
                     "an obstacle that does not contain target.position_m "
                     f"{list(self.target.position_m)} (the target cannot be reached)",
                     f"center_m {list(o.center_m)}, radius_m {o.radius_m:g}",
+                )
+        return self
+
+    @model_validator(mode="after")
+    def _faults_fit(self) -> Scenario:
+        n, seen = len(self.sub_uav), set()
+        for j, f in enumerate(self.fault):
+            if f.sub_uav > n:
+                raise cross_field_error(
+                    f"fault[{j}].sub_uav", f"a sub-UAV number 1..{n}", f.sub_uav
+                )
+            if f.sub_uav in seen:
+                raise cross_field_error(
+                    f"fault[{j}].sub_uav", "at most one fault per sub-UAV", f.sub_uav
+                )
+            seen.add(f.sub_uav)
+            t_max = self.sub_uav[f.sub_uav - 1].thrust_max_n
+            if f.stuck_thrust_n is not None and f.stuck_thrust_n > t_max:
+                raise cross_field_error(
+                    f"fault[{j}].stuck_thrust_n",
+                    f"at most sub_uav[{f.sub_uav - 1}].thrust_max_n = {t_max:g}",
+                    f.stuck_thrust_n,
                 )
         return self
 

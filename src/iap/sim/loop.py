@@ -9,6 +9,11 @@ Multi-rate, all on one fixed physics step dt (default 1 ms):
   inner period, 4 ms by default) and held in between.
 The run ends at ``duration_s``, or early when the state diverges (status "diverged")
 or something raises (status "error"); the log is flushed either way.
+
+Faults (docs/faults.md): the scenario's motor faults act on the plant's thrust targets
+(iap.faults.injection); the controller side sees them only through telemetry (the
+motor detector, every loop instant) and reacts through one path for motor and bus
+failures (iap.faults.reconfigure).
 """
 
 from __future__ import annotations
@@ -28,6 +33,9 @@ from iap.control.sub_uav_attitude import SubUavAttitudeController
 from iap.dynamics.disturbance import DisturbanceModel
 from iap.dynamics.full_plant import FullPlant, PlantInputs
 from iap.errors import ScenarioError
+from iap.faults.injection import MotorFaultInjection
+from iap.faults.motor_detector import MotorFaultDetector
+from iap.faults.reconfigure import Reconfiguration
 from iap.model.platform import PlatformModel
 from iap.model.wrench_set import WrenchBounds
 from iap.scenario.schema import Scenario
@@ -63,6 +71,7 @@ class SimResult:
     simulated_s: float
     controller_stats: dict | None = None
     bus: dict | None = None  # Swarmlink statistics with a [bus] table (iap.bus.link)
+    faults: dict | None = None  # motor faults: records, detector, descent (iap.faults)
 
 
 def steps_per_period(rate_hz: float, dt_s: float, field_name: str) -> int:
@@ -117,13 +126,30 @@ class Simulation:
         # time (the disturbance is held over a chunk, the inner period by default).
         self.chunk = math.gcd(self.outer_every, self.inner_every)
         self.disturbance = DisturbanceModel(sc.disturbance, sc.duration_s, sc.simulation.seed)
+        fd = csc.fault_detection
+        self.reconfiguration = Reconfiguration(  # one reaction to motor and bus failures
+            c_model,
+            self.allocator,
+            self.controller,
+            sc.bus.descent_speed_mps if sc.bus is not None else fd.descent_speed_mps,
+            fd.rebuild_mpc,
+            math.radians(fd.cone_margin_deg),
+        )
+        self.injection = MotorFaultInjection(sc.fault, self.model.n)  # the plant's truth
+        self.detector = MotorFaultDetector(c_model, fd) if fd.enabled else None
+        self._motor_reactions: list[dict] = []
         self.link = None  # None: ideal link; else setpoints go over Swarmlink (iap.bus)
         if sc.bus is not None:
             from iap.bus.link import BusLink
 
             self.link = BusLink(
-                sc.bus, c_model, self.chunk * self.dt, sc.simulation.seed, self.allocator
-            )  # excludes failed sub-UAVs from the allocator
+                sc.bus,
+                c_model,
+                self.chunk * self.dt,
+                sc.simulation.seed,
+                self.allocator,
+                self.reconfiguration,
+            )  # failed sub-UAVs go through self.reconfiguration
         self.target = ReferenceTrajectory(sc, self.model.com_in_mp_m)
 
     def reference(self, t_s: float) -> Reference:
@@ -193,8 +219,10 @@ class Simulation:
                     ref = self.reference(t)
                     if target_source is not None:
                         ref = target_source.reference(t, ref)
-                    if self.link is not None:  # a controlled descent replaces the target
-                        ref = self.link.reference(t, ref, state.x[0:3], state.x[3:6], state.R[0])
+                    # a controlled descent (motor or bus failure) replaces the target
+                    ref = self.reconfiguration.reference(
+                        t, ref, state.x[0:3], state.x[3:6], state.R[0]
+                    )
                     target_mp = self._mp_target(ref)
                     pos_err = float(np.linalg.norm(p_mp - target_mp[0]))
                     speed = float(np.linalg.norm(v_mp))
@@ -237,8 +265,15 @@ class Simulation:
                 if k % self.inner_every == 0:
                     _, _, _, w_sub, _ = plant.unpack(state.x)
                     sub_torque = self.attitude.torque(state.R[1:], w_sub, R_sub)
+                thrust_now = plant.unpack(state.x)[4]  # telemetry: each sub-UAV's thrust
+                if self.detector is not None:
+                    excluded = self.allocator.excluded
+                    for d in self.detector.update(t, thrust_now, thrust_sub, excluded):
+                        self._motor_fault_detected(d)
+                override = self.injection.thrust_override(t, thrust_now)  # the truth
+                torque = np.where(self.injection.torque_lost(t)[:, None], 0.0, sub_torque)
                 disturbance = self.disturbance.step(t, steps * self.dt)
-                inputs = PlantInputs(thrust_sub * lim.thrust_gain, sub_torque, disturbance)
+                inputs = PlantInputs(thrust_sub * lim.thrust_gain, torque, disturbance, override)
                 state = plant.advance(state, inputs, self.dt, steps)
         except Exception as exc:  # a run that raises still keeps its log
             counters.error = f"{type(exc).__name__}: {exc}"
@@ -258,7 +293,43 @@ class Simulation:
             simulated_s=k * self.dt,
             controller_stats=self.controller.stats(),
             bus=None if self.link is None else self.link.finish(k * self.dt),
+            faults=self._faults_summary(),
         )
+
+    # ---- motor faults (docs/faults.md) ---------------------------------------------------
+    def _motor_fault_detected(self, d) -> None:
+        """The detector declared sub-UAV d.index failed: the shared reaction."""
+        cause = (
+            f"motor fault detected from telemetry ({d.kind.replace('_', ' ')}: measured "
+            f"{d.thrust_measured_n:.2f} N, expected {d.thrust_expected_n:.2f} N)"
+        )
+        stuck = d.thrust_measured_n if d.kind == "thrust_stuck" else None
+        rec = self.reconfiguration.sub_uav_failed(d.t_s, d.index, cause, stuck)
+        self._motor_reactions.append({"detection": d, **rec})
+
+    def _faults_summary(self) -> dict | None:
+        """Motor-fault records (summary.json "faults"), the detector's facts, the descent."""
+        if self.detector is None and not self.injection.faults:
+            return None
+        records = []
+        by_sub = {r["detection"].index: r for r in self._motor_reactions}
+        for f in self.injection.faults:
+            r = by_sub.pop(f.sub_uav - 1, None)
+            injected = f"{f.kind} at {f.at_s:g} s" + (
+                f" ({f.stuck_thrust_n:g} N)" if f.stuck_thrust_n is not None else ""
+            )
+            records.append(_motor_record(injected, f.sub_uav, f.kind, f.at_s, r))
+        for i, r in sorted(by_sub.items()):  # a detection with nothing injected: say so
+            records.append(_motor_record("nothing (false detection)", i + 1, None, None, r))
+        return {
+            "records": records,
+            "detector": None if self.detector is None else self.detector.summary(),
+            "descent": self.reconfiguration.descent_summary(),
+            "reactions": [
+                {k: v for k, v in r.items() if k != "detection"}
+                for r in self.reconfiguration.reactions
+            ],
+        }
 
     def _row(self, t, state, p_mp, v_mp, out, alloc, disturbance, target_mp) -> np.ndarray:
         o = self.plant.outputs(state)
@@ -290,3 +361,32 @@ class Simulation:
             [float(out.info.get(c, math.nan)) for c in CONTROLLER_COLUMNS],
         ]
         return np.concatenate([np.ravel(np.asarray(p, dtype=float)) for p in parts])
+
+
+def _motor_record(injected: str, sub_uav: int, kind, at_s, reaction: dict | None) -> dict:
+    """One summary.json "faults" entry for a motor fault."""
+    if reaction is None:
+        return {
+            "injected": injected,
+            "node": sub_uav,
+            "kind": kind,
+            "at_s": at_s,
+            "detected_at_s": None,
+            "detected_as": None,
+            "reaction": "not detected",
+        }
+    d = reaction["detection"]
+    what = {
+        "excluded": "excluded and rebuilt" if reaction.get("rebuild") else "excluded",
+        "controlled_descent": "controlled descent",
+    }.get(reaction["reaction"], reaction["reaction"])
+    return {
+        "injected": injected,
+        "node": sub_uav,
+        "kind": kind,
+        "at_s": at_s,
+        "detected_at_s": d.t_s,
+        "detected_as": d.kind,
+        "reaction": f"{what} at {d.t_s:.3f} s: {reaction['detail']}",
+        "rebuild_s": None if not reaction.get("rebuild") else reaction["rebuild"]["elapsed_s"],
+    }

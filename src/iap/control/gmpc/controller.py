@@ -20,6 +20,7 @@ constraints held exactly (their slacks are zero).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 
@@ -117,6 +118,8 @@ class GmpcController(OuterController):
             f"trans|{self.frame}|{len(self.plan.obstacles)}|{self.n_w}|lag{int(self.with_lag)}",
         )
         self.setup_time_s = time.perf_counter() - t0
+        self._reconfig_cache: dict = {}  # excluded set -> Reconfigured (reconfigure)
+        self._reconfigurations: list[dict] = []
         self._configure()
         self.reset()
 
@@ -150,7 +153,7 @@ class GmpcController(OuterController):
             cfg.weights, dt, self.terminal_t.weight_scale, cfg.weights.force_rate
         )
         ws, wt = cfg.state_slack_weight, cfg.terminal_slack_weight
-        tau = lim.torque_norm_max_nm
+        tau = self.plan.torque_nm  # U's tau_m; smaller after a reconfiguration
         Fh, Fz = self.plan.force_h_n, self.plan.force_z_n
         mg = self.m * self.g
         n_obs = len(self.plan.obstacles)
@@ -276,6 +279,63 @@ class GmpcController(OuterController):
             R_k = X_rot_plan[i, 0:9].reshape(3, 3)
             D[self._rows["producible"]] = A @ R_k.T
             self.trans.set_matrix(i, "D", D)
+
+    # ---- reconfiguration after a failed sub-UAV (iap.faults; docs/faults.md) ------------
+    def reconfigure(self, active_mask, fixed_thrust_n=None, cone_margin_rad=0.0) -> dict:
+        """Plan for the active sub-UAVs only (``active_mask`` (n,) bool; the others push
+        nothing, or their stuck thrust ``fixed_thrust_n`` {index: N} along the MP's -z):
+        new producible-set facet rows, U's torque bound shrunk to what they can make,
+        terminal sets re-certified (:mod:`iap.control.gmpc.reconfigure`). The compiled
+        solvers are re-parametrised, not rebuilt. Returns what was done and how long it
+        took (``elapsed_s``; ``cached`` when precomputed). ``cone_margin_rad``: the
+        active ones are planned this far inside their joint cones."""
+        from iap.control.gmpc.reconfigure import cache_key, reconfigured_plan
+
+        t0 = time.perf_counter()
+        excluded = np.flatnonzero(~np.asarray(active_mask, dtype=bool)).tolist()
+        if not hasattr(self, "_plan_full"):
+            self._plan_full = (self.plan, self.terminal_r, self.terminal_t, self.bounds)
+        plan0, tr0, tt0, bounds0 = self._plan_full
+        key = cache_key(excluded, fixed_thrust_n, cone_margin_rad)
+        cached = key in self._reconfig_cache
+        if not excluded:
+            self.plan, self.terminal_r, self.terminal_t = plan0, tr0, tt0
+            info = {"excluded_sub_uavs": []}
+        else:
+            if not cached:
+                self._reconfig_cache[key] = reconfigured_plan(
+                    self.scenario,
+                    self.model,
+                    plan0,
+                    self.n_w,
+                    excluded,
+                    fixed_thrust_n,
+                    cone_margin_rad,
+                )
+            rc = self._reconfig_cache[key]
+            self.plan, self.terminal_r, self.terminal_t = rc.plan, rc.terminal_r, rc.terminal_t
+            info = rc.describe()
+        self.bounds = dataclasses.replace(bounds0, torque_norm_max_nm=self.plan.torque_nm)
+        self.eps_t = max(self.terminal_t.level, 1e-9)
+        self.eps_r = max(self.terminal_r.level, 1e-9)
+        self._configure()  # weights, bounds, eps; the polytopes re-aligned next step
+        self._last_ref_key = None  # every stage's parameters (eps) are sent again
+        info |= {"cached": cached, "elapsed_s": time.perf_counter() - t0}
+        self._reconfigurations.append(info)
+        return info
+
+    def precompute_reconfigurations(self, can_exclude, cone_margin_rad=0.0) -> float:
+        """Compute every single-failure configuration (lost motor) ahead, as a flight
+        computer would; ``can_exclude(i)``: the allocation keeps rank 6 without i.
+        Returns the time it took (s)."""
+        from iap.control.gmpc.reconfigure import precompute
+
+        t0 = time.perf_counter()
+        plan0 = getattr(self, "_plan_full", (self.plan,))[0]
+        self._reconfig_cache.update(
+            precompute(self.scenario, self.model, plan0, self.n_w, can_exclude, cone_margin_rad)
+        )
+        return time.perf_counter() - t0
 
     # ---- run-time ---------------------------------------------------------------------
     def reset(self) -> None:
@@ -514,6 +574,7 @@ class GmpcController(OuterController):
             "terminal_sets": [self.terminal_r.describe(), self.terminal_t.describe()],
             "actuator_lag": self.lag.as_dict() | {"in_prediction": self.with_lag},
             "plan": self.plan.describe(),
+            "reconfigurations": list(self._reconfigurations),
             "producible_set_time_s": None
             if self.plan.producible is None
             else self.plan.producible.elapsed_s,  # wall clock: replays skip it
