@@ -8,8 +8,8 @@ a re-parametrisation of the same solvers, not new C code:
    the failed sub-UAV's mass stays, it pushes nothing or its stuck thrust);
 2. the torque bound: the largest share s of U's torque ball whose inscribed polytope
    the rest can produce at hover (one SOCP per vertex, :class:`AlphaSocp`), times
-   TORQUE_SHARE so that force authority is left at those torques (torque first
-   cannot keep U's torque whole any more);
+   TORQUE_SHARE so that force authority is left at those torques, at most U's
+   (torque first cannot keep U's torque whole any more);
 3. W_in = T x F_in for the rest (:func:`iap.model.producible_set.compute_producible_set`
    with that torque polytope), its force facets padded to the compiled row count;
 4. the terminal sets re-certified for the new plan
@@ -64,7 +64,7 @@ class Reconfigured:
     plan: PlanLimits
     terminal_r: TerminalSet
     terminal_t: TerminalSet
-    torque_max_share: float  # largest producible share of U's torque ball at hover
+    torque_max_share: float  # largest producible share of U's torque ball at hover (<= 2)
     elapsed_s: float
 
     def describe(self) -> dict:
@@ -106,14 +106,14 @@ def reconfigured_plan(
     tau = lim.torque_norm_max_nm
     tn, tb = ball_polytope(N_TORQUE_FACETS, tau)
     hover = np.array([0.0, 0.0, -mg, 0.0, 0.0, 0.0])
-    alpha = AlphaSocp(rest, alpha_max=1.0)
+    alpha = AlphaSocp(rest, alpha_max=1.0 / TORQUE_SHARE)
     share = min(
         alpha.solve(hover, np.concatenate([hover[:3], v]))[0]
         for v in polytope_vertices(tn, tb, np.zeros(3))
     )
     if not math.isfinite(share) or share <= 0.0:
         raise IapError("the active sub-UAVs cannot hold hover: no plan set")
-    torque_nm = TORQUE_SHARE * share * tau
+    torque_nm = min(1.0, TORQUE_SHARE * share) * tau
     producible = None
     if n_force_rows:
         tn, tb = ball_polytope(N_TORQUE_FACETS, torque_nm)
