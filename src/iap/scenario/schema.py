@@ -807,6 +807,10 @@ class FaultDetection(_Strict):
         StrictBool,
         Field(description="Re-parametrise gmpc for the remaining sub-UAVs (false: exclusion only)"),
     ] = True
+    precompute: Annotated[
+        StrictBool,
+        Field(description="gmpc: compute every single-failure plan before the run (slow) [-]"),
+    ] = False
     descent_speed_mps: Annotated[
         float,
         Strict(),

@@ -135,6 +135,9 @@ class Simulation:
             fd.rebuild_mpc,
             math.radians(fd.cone_margin_deg),
         )
+        pre = getattr(self.controller, "precompute_reconfigurations", None)
+        if fd.enabled and fd.precompute and pre is not None:  # as a flight computer would
+            pre(self.allocator.can_exclude, math.radians(fd.cone_margin_deg))
         self.injection = MotorFaultInjection(sc.fault, self.model.n)  # the plant's truth
         self.detector = MotorFaultDetector(c_model, fd) if fd.enabled else None
         self._motor_reactions: list[dict] = []

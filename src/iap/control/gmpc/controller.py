@@ -333,7 +333,15 @@ class GmpcController(OuterController):
         t0 = time.perf_counter()
         plan0 = getattr(self, "_plan_full", (self.plan,))[0]
         self._reconfig_cache.update(
-            precompute(self.scenario, self.model, plan0, self.n_w, can_exclude, cone_margin_rad)
+            precompute(
+                self.scenario,
+                self.model,
+                plan0,
+                self.n_w,
+                can_exclude,
+                cone_margin_rad,
+                frozenset(self._reconfig_cache),
+            )
         )
         return time.perf_counter() - t0
 

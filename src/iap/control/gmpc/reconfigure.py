@@ -146,13 +146,20 @@ def _padded(W: ProducibleSet, rows: int) -> ProducibleSet:
 
 
 def precompute(
-    scenario, model, plan: PlanLimits, n_force_rows: int, can_exclude, cone_margin_rad=0.0
+    scenario,
+    model,
+    plan: PlanLimits,
+    n_force_rows: int,
+    can_exclude,
+    cone_margin_rad=0.0,
+    skip=frozenset(),
 ) -> dict:
     """The single-failure configurations (lost motors) for every sub-UAV whose loss
-    keeps rank 6 (``can_exclude(i)``) and a plan set: {cache_key: Reconfigured}."""
+    keeps rank 6 (``can_exclude(i)``) and a plan set: {cache_key: Reconfigured}.
+    ``skip``: cache keys already computed."""
     out = {}
     for i in range(model.n):
-        if not can_exclude(i):
+        if not can_exclude(i) or cache_key([i], None, cone_margin_rad) in skip:
             continue
         try:
             rc = reconfigured_plan(scenario, model, plan, n_force_rows, [i], None, cone_margin_rad)
