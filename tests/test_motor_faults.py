@@ -175,15 +175,39 @@ def test_fault_tables_are_validated_with_one_named_line(tmp_path):
 # ---- closed loop -------------------------------------------------------------------------
 @pytest.mark.parametrize("name", ["paper-flight", "paper-sim"])
 def test_no_false_detection_without_a_fault(name):
-    sim, tr, s = _fly(load_scenario(name))
+    """Both detectors run (source "both"): neither may fire."""
+    sim, tr, s = _fly(with_overrides(load_scenario(name), **{"fault_detection.source": "both"}))
     fd = s["fault_detection"]
-    assert fd["detected"] == [] and s["faults"] == []
+    assert fd["detected"] == [] and fd["motion"]["detected"] == [] and s["faults"] == []
     print(
-        f"{name}: peak |residual| / threshold per sub-UAV "
-        f"{np.round(fd['peak_residual_over_threshold'], 6).tolist()}"
+        f"{name}: telemetry, peak |residual| / threshold per sub-UAV "
+        f"{np.round(fd['peak_residual_over_threshold'], 6).tolist()}; motion, peak "
+        f"shortfall / threshold {np.round(fd['motion']['peak_shortfall_over_threshold'], 3)}"
+        f", peak |wrench residual| {fd['motion']['peak_residual_norm']:.3f}"
     )
     assert max(fd["peak_residual_over_threshold"]) < fd["release_fraction"]
+    assert max(fd["motion"]["peak_shortfall_over_threshold"]) < 1.0
     assert s["status"] == "converged", s["message"]
+
+
+def test_paper_sim_loss_found_from_the_platforms_motion_alone():
+    """No thrust telemetry (source "motion"): the wrench residual of the platform's
+    measured motion, isolated over B's columns, finds sub-UAV 1."""
+    sc = with_overrides(
+        load_scenario("paper-sim"),
+        duration_s=14.0,
+        fault=[{"sub_uav": 1, "at_s": 5.0, "kind": "thrust_lost"}],
+        **{"fault_detection.source": "motion"},
+    )
+    sim, tr, s = _fly(sc)
+    entry = _motor_entry(s, 1)
+    assert entry["detected_as"] == "thrust_lost" and 5.0 < entry["detected_at_s"] <= 5.25
+    assert "the platform's motion" in s["fault_detection"]["reactions"][0]["cause"]
+    assert s["fault_detection"]["detected"] == []  # the telemetry comparison is off
+    assert s["status"] == "converged", s["message"]
+    assert s["joint_limit_contact_s"] == 0.0
+    assert max_input_violation_between(tr, sim.bounds, entry["detected_at_s"] + 1.0) <= 0.01
+    print(f"paper-sim, sub-UAV 1 lost at 5 s, from motion only: {entry['reaction']}")
 
 
 def test_paper_sim_losing_sub_uav_1_at_5_s_converges_on_five():
@@ -215,7 +239,9 @@ def test_paper_sim_losing_sub_uav_1_at_5_s_converges_on_five():
         f"{rebuild['torque_nm']:.3f} N m; applied wrench beyond U by more than 0.01: "
         f"{episode}; largest excess over U in [5 s, detection + 1 s]: {margin:.3f} "
         f"(<= 0: inside); after detection + 1 s: {after:.4f}; settling "
-        f"{s['settling_time_s']} s, max joint {s['max_joint_angle_deg']:.2f} deg"
+        f"{s['settling_time_s']} s, final {s['final_position_error_m']:.4f} m / "
+        f"{s['final_attitude_error_deg']:.3f} deg, max joint {s['max_joint_angle_deg']:.2f} "
+        f"deg, clearance {s['min_obstacle_clearance_m']:.3f} m"
     )
     late = tr["t_s"] > det + 0.3
     assert np.all(tr["thrust1_n"][late] < 0.5)  # the lost motor really is at 0

@@ -50,8 +50,10 @@ LOST_BELOW_N = 1.0
 class MotorFaultDetector:
     """``model``: the controller side's platform model; ``cfg``: [fault_detection]."""
 
-    def __init__(self, model, cfg):
-        self.cfg = cfg
+    def __init__(self, model, cfg, compare: bool = True):
+        """``compare``: False keeps only the expected thrusts (for the motion residual,
+        when the thrust telemetry is not used)."""
+        self.cfg, self.compare = cfg, compare
         self.n = model.n
         self.tau_s = np.asarray(model.motor_time_constant_s, dtype=float)
         self.t_min = np.asarray(model.thrust_min_n, dtype=float)
@@ -75,40 +77,46 @@ class MotorFaultDetector:
         checked (already excluded for another reason). Returns the new detections."""
         meas = np.asarray(thrust_measured_n, dtype=float)
         new: list[MotorFaultDetection] = []
-        if self._t is None:
+        if self._t is None:  # start from the measurement (the trim)
             self.expected_n = meas.copy()
         else:
             h = t_s - self._t
             lag = self.tau_s > 0  # no lag: the thrust is the setpoint
             e = np.where(lag, np.exp(-h / np.where(lag, self.tau_s, 1.0)), 0.0)
             self.expected_n = self._setpoint + (self.expected_n - self._setpoint) * e
-            r = meas - self.expected_n
-            thr = self.cfg.thrust_residual_n + self.cfg.thrust_residual_fraction * np.abs(
-                self.expected_n
-            )
-            ratio = np.abs(r) / thr
-            over = ratio > 1.0
-            release = ratio < self.cfg.release_fraction
-            self._over_s = np.where(over, self._over_s + h, np.where(release, 0.0, self._over_s))
-            skip = self._failed.copy()
-            skip[list(ignore)] = True
-            self.peak_ratio = np.where(skip, self.peak_ratio, np.maximum(self.peak_ratio, ratio))
-            self.peak_over_s = np.where(
-                skip, self.peak_over_s, np.maximum(self.peak_over_s, self._over_s)
-            )
-            for i in np.flatnonzero(~skip & (self._over_s >= self.cfg.persistence_s - 1e-9)):
-                d = MotorFaultDetection(
-                    int(i),
-                    float(t_s),
-                    float(meas[i]),
-                    float(self.expected_n[i]),
-                    "thrust_lost" if meas[i] < LOST_BELOW_N else "thrust_stuck",
-                )
-                self._failed[i] = True
-                self.detections.append(d)
-                new.append(d)
+            if self.compare:
+                new = self._compare(t_s, h, meas, ignore)
         self._t = t_s
         self._setpoint = np.clip(np.asarray(thrust_setpoint_n, dtype=float), self.t_min, self.t_max)
+        return new
+
+    def _compare(self, t_s, h, meas, ignore) -> list[MotorFaultDetection]:
+        r = meas - self.expected_n
+        thr = self.cfg.thrust_residual_n + self.cfg.thrust_residual_fraction * np.abs(
+            self.expected_n
+        )
+        ratio = np.abs(r) / thr
+        over = ratio > 1.0
+        release = ratio < self.cfg.release_fraction
+        self._over_s = np.where(over, self._over_s + h, np.where(release, 0.0, self._over_s))
+        skip = self._failed.copy()
+        skip[list(ignore)] = True
+        self.peak_ratio = np.where(skip, self.peak_ratio, np.maximum(self.peak_ratio, ratio))
+        self.peak_over_s = np.where(
+            skip, self.peak_over_s, np.maximum(self.peak_over_s, self._over_s)
+        )
+        new = []
+        for i in np.flatnonzero(~skip & (self._over_s >= self.cfg.persistence_s - 1e-9)):
+            d = MotorFaultDetection(
+                int(i),
+                float(t_s),
+                float(meas[i]),
+                float(self.expected_n[i]),
+                "thrust_lost" if meas[i] < LOST_BELOW_N else "thrust_stuck",
+            )
+            self._failed[i] = True
+            self.detections.append(d)
+            new.append(d)
         return new
 
     def summary(self) -> dict:

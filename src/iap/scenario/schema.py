@@ -783,6 +783,13 @@ class FaultDetection(_Strict):
     enabled: Annotated[StrictBool, Field(description="Detect motor faults and reconfigure [-]")] = (
         True
     )
+    source: Annotated[
+        Literal["telemetry", "motion", "both"],
+        Field(
+            description="What detects: thrust telemetry, the platform's motion (wrench "
+            "residual isolated over B's columns) or either [-]"
+        ),
+    ] = "telemetry"
     thrust_residual_n: Annotated[
         PositiveFloat,
         Field(description="Absolute part of the thrust-residual threshold [N]"),

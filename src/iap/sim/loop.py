@@ -34,6 +34,7 @@ from iap.dynamics.disturbance import DisturbanceModel
 from iap.dynamics.full_plant import FullPlant, PlantInputs
 from iap.errors import ScenarioError
 from iap.faults.injection import MotorFaultInjection
+from iap.faults.motion_residual import MotionResidual
 from iap.faults.motor_detector import MotorFaultDetector
 from iap.faults.reconfigure import Reconfiguration
 from iap.model.platform import PlatformModel
@@ -139,7 +140,14 @@ class Simulation:
         if fd.enabled and fd.precompute and pre is not None:  # as a flight computer would
             pre(self.allocator.can_exclude, math.radians(fd.cone_margin_deg))
         self.injection = MotorFaultInjection(sc.fault, self.model.n)  # the plant's truth
-        self.detector = MotorFaultDetector(c_model, fd) if fd.enabled else None
+        # the detectors: thrust telemetry (its lag model also gives the expected thrusts)
+        # and / or the platform's motion
+        self.detector = (
+            MotorFaultDetector(c_model, fd, compare=fd.source != "motion") if fd.enabled else None
+        )
+        self.motion = (
+            MotionResidual(c_model, fd) if fd.enabled and fd.source != "telemetry" else None
+        )
         self._motor_reactions: list[dict] = []
         self.link = None  # None: ideal link; else setpoints go over Swarmlink (iap.bus)
         if sc.bus is not None:
@@ -272,7 +280,16 @@ class Simulation:
                 if self.detector is not None:
                     excluded = self.allocator.excluded
                     for d in self.detector.update(t, thrust_now, thrust_sub, excluded):
-                        self._motor_fault_detected(d)
+                        self._motor_fault_detected(d, "telemetry")
+                if self.motion is not None:
+                    self.motion.sample(t, state.R[0], state.R[1:], self.detector.expected_n)
+                    if k % self.outer_every == 0:
+                        w_now = state.x[6:9]
+                        found = self.motion.update(
+                            t, state.x[3:6], w_now, state.R[0], state.R[1:], excluded
+                        )
+                        for d in found:
+                            self._motor_fault_detected(d, "the platform's motion")
                 override = self.injection.thrust_override(t, thrust_now)  # the truth
                 torque = np.where(self.injection.torque_lost(t)[:, None], 0.0, sub_torque)
                 disturbance = self.disturbance.step(t, steps * self.dt)
@@ -300,10 +317,12 @@ class Simulation:
         )
 
     # ---- motor faults (docs/faults.md) ---------------------------------------------------
-    def _motor_fault_detected(self, d) -> None:
-        """The detector declared sub-UAV d.index failed: the shared reaction."""
+    def _motor_fault_detected(self, d, source: str) -> None:
+        """A detector declared sub-UAV d.index failed: the shared reaction."""
+        if any(r["detection"].index == d.index for r in self._motor_reactions):
+            return  # the other detector found it first
         cause = (
-            f"motor fault detected from telemetry ({d.kind.replace('_', ' ')}: measured "
+            f"motor fault detected from {source} ({d.kind.replace('_', ' ')}: "
             f"{d.thrust_measured_n:.2f} N, expected {d.thrust_expected_n:.2f} N)"
         )
         stuck = d.thrust_measured_n if d.kind == "thrust_stuck" else None
@@ -326,7 +345,13 @@ class Simulation:
             records.append(_motor_record("nothing (false detection)", i + 1, None, None, r))
         return {
             "records": records,
-            "detector": None if self.detector is None else self.detector.summary(),
+            "detector": None
+            if self.detector is None
+            else self.detector.summary()
+            | {
+                "source": self.scenario.fault_detection.source,
+                "motion": None if self.motion is None else self.motion.summary(),
+            },
             "descent": self.reconfiguration.descent_summary(),
             "reactions": [
                 {k: v for k, v in r.items() if k != "detection"}
