@@ -235,7 +235,8 @@ def test_paper_sim_losing_sub_uav_1_at_5_s_converges_on_five():
     margin = _largest_excess(sim, tr, 5.0, det + 1.0)
     print(
         f"paper-sim, sub-UAV 1 lost at 5 s: detected at {det:.3f} s "
-        f"(delay {det - 5.0:.3f} s), rebuild {rebuild['elapsed_s']:.2f} s, torque bound "
+        f"(delay {det - 5.0:.3f} s), rebuild {s['solver']['reconfiguration_time_s'][0]:.2f} s"
+        f" (wall clock), torque bound "
         f"{rebuild['torque_nm']:.3f} N m; applied wrench beyond U by more than 0.01: "
         f"{episode}; largest excess over U in [5 s, detection + 1 s]: {margin:.3f} "
         f"(<= 0: inside); after detection + 1 s: {after:.4f}; settling "

@@ -22,7 +22,6 @@ fault is never re-admitted.
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -96,14 +95,23 @@ class Reconfiguration:
         self.rebuild_controller = rebuild_controller
         self.descent: dict | None = None  # the controlled descent, once commanded
         self.reactions: list[dict] = []
+        self.never_readmit: set[int] = set()  # failed motors: never put back
 
     def sub_uav_failed(
-        self, t_s: float, index: int, cause: str, stuck_thrust_n: float | None = None
+        self,
+        t_s: float,
+        index: int,
+        cause: str,
+        stuck_thrust_n: float | None = None,
+        final: bool = False,
     ) -> dict:
-        """React to sub-UAV ``index`` (from 0) failing; returns the reaction record:
+        """React to sub-UAV ``index`` (from 0) failing (``final``: never re-admitted, a
+        motor fault); returns the reaction record:
         {"t_s", "sub_uav", "cause", "reaction": "excluded" | "controlled_descent" |
         "none (already descending)", "detail", "rebuild": controller facts or None}."""
         rec = {"t_s": t_s, "sub_uav": index + 1, "cause": cause, "rebuild": None}
+        if final:
+            self.never_readmit.add(index)
         if self.descent is not None:
             rec |= {"reaction": "none (already descending)", "detail": ""}
             self.reactions.append(rec)
@@ -125,10 +133,9 @@ class Reconfiguration:
                 rec["rebuild"] = self._rebuild(fixed)
                 if rec["rebuild"] is not None and rec["rebuild"].get("error"):
                     rec["detail"] += f"; controller not rebuilt: {rec['rebuild']['error']}"
-                elif rec["rebuild"] is not None:
-                    rec["detail"] += (
-                        f", controller rebuilt in {rec['rebuild']['elapsed_s']:.2f} s"
-                        + (" (cached)" if rec["rebuild"].get("cached") else "")
+                elif rec["rebuild"] is not None:  # its wall time: solver stats, not here
+                    rec["detail"] += ", controller rebuilt" + (
+                        " (precomputed)" if rec["rebuild"].get("cached") else ""
                     )
                 self.reactions.append(rec)
                 return rec
@@ -154,19 +161,22 @@ class Reconfiguration:
             return None
         active = np.ones(self.model.n, dtype=bool)
         active[self.allocator.excluded] = False
-        t0 = time.perf_counter()
         try:
             margin = self.cone_margin_rad if self.allocator.excluded else 0.0
             info = dict(fn(active, fixed, cone_margin_rad=margin))
         except Exception as err:  # the exclusion stands; the old plan keeps flying
-            return {"error": f"{type(err).__name__}: {err}", "elapsed_s": time.perf_counter() - t0}
-        info.setdefault("elapsed_s", time.perf_counter() - t0)
+            return {"error": f"{type(err).__name__}: {err}"}
+        # deterministic facts only (summary.json is compared by campaign replays); the
+        # wall time of a rebuild is in the controller's stats
+        info.pop("elapsed_s", None)
         return info
 
     def readmit(self, index: int) -> bool:
         """Put an excluded sub-UAV back (the bus's re-admission rule); the controller is
-        rebuilt for the new active set."""
-        if index not in self.allocator.excluded or not self.allocator.include(index):
+        rebuilt for the new active set. Never a sub-UAV whose motor failed."""
+        if index in self.never_readmit or index not in self.allocator.excluded:
+            return False
+        if not self.allocator.include(index):
             return False
         fixed = {i: float(-f[2]) for i, f in self.allocator.fixed_force_body_n.items()}
         if not self.allocator.excluded:

@@ -326,7 +326,7 @@ class Simulation:
             f"{d.thrust_measured_n:.2f} N, expected {d.thrust_expected_n:.2f} N)"
         )
         stuck = d.thrust_measured_n if d.kind == "thrust_stuck" else None
-        rec = self.reconfiguration.sub_uav_failed(d.t_s, d.index, cause, stuck)
+        rec = self.reconfiguration.sub_uav_failed(d.t_s, d.index, cause, stuck, final=True)
         self._motor_reactions.append({"detection": d, **rec})
 
     def _faults_summary(self) -> dict | None:
@@ -416,5 +416,4 @@ def _motor_record(injected: str, sub_uav: int, kind, at_s, reaction: dict | None
         "detected_at_s": d.t_s,
         "detected_as": d.kind,
         "reaction": f"{what} at {d.t_s:.3f} s: {reaction['detail']}",
-        "rebuild_s": None if not reaction.get("rebuild") else reaction["rebuild"]["elapsed_s"],
     }

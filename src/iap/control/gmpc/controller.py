@@ -120,6 +120,7 @@ class GmpcController(OuterController):
         self.setup_time_s = time.perf_counter() - t0
         self._reconfig_cache: dict = {}  # excluded set -> Reconfigured (reconfigure)
         self._reconfigurations: list[dict] = []
+        self._reconfig_times_s: list[float] = []  # wall clock, apart (replays skip it)
         self._configure()
         self.reset()
 
@@ -320,9 +321,11 @@ class GmpcController(OuterController):
         self.eps_r = max(self.terminal_r.level, 1e-9)
         self._configure()  # weights, bounds, eps; the polytopes re-aligned next step
         self._last_ref_key = None  # every stage's parameters (eps) are sent again
-        info |= {"cached": cached, "elapsed_s": time.perf_counter() - t0}
+        info = {k: v for k, v in info.items() if k != "elapsed_s"} | {"cached": cached}
         self._reconfigurations.append(info)
-        return info
+        elapsed = time.perf_counter() - t0
+        self._reconfig_times_s.append(elapsed)
+        return info | {"elapsed_s": elapsed}
 
     def precompute_reconfigurations(self, can_exclude, cone_margin_rad=0.0) -> float:
         """Compute every single-failure configuration (lost motor) ahead, as a flight
@@ -583,6 +586,7 @@ class GmpcController(OuterController):
             "actuator_lag": self.lag.as_dict() | {"in_prediction": self.with_lag},
             "plan": self.plan.describe(),
             "reconfigurations": list(self._reconfigurations),
+            "reconfiguration_time_s": list(self._reconfig_times_s),  # wall clock
             "producible_set_time_s": None
             if self.plan.producible is None
             else self.plan.producible.elapsed_s,  # wall clock: replays skip it

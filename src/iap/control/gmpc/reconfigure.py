@@ -77,7 +77,6 @@ class Reconfigured:
             "producible": None if self.plan.producible is None else self.plan.producible.describe(),
             "terminal_sets": [self.terminal_r.describe(), self.terminal_t.describe()],
             "certified": self.terminal_r.certified and self.terminal_t.certified,
-            "elapsed_s": self.elapsed_s,
         }
 
 
