@@ -11,8 +11,9 @@ The run ends at ``duration_s``, or early when the state diverges (status "diverg
 or something raises (status "error"); the log is flushed either way.
 
 Faults (docs/faults.md): the scenario's motor faults act on the plant's thrust targets
-(iap.faults.injection); the controller side sees them only through telemetry (the
-motor detector, every loop instant) and reacts through one path for motor and bus
+(iap.faults.injection); the controller side sees them only through telemetry (thrust
+at every loop instant, iap.faults.motor_detector) or the platform's motion (every
+outer step, iap.faults.motion_residual) and reacts through one path for motor and bus
 failures (iap.faults.reconfigure).
 """
 
