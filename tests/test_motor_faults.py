@@ -231,6 +231,7 @@ def test_paper_sim_losing_sub_uav_1_at_5_s_converges_on_five():
     assert s["joint_limit_contact_s"] == 0.0
     after = max_input_violation_between(tr, sim.bounds, det + 1.0)
     assert after <= 0.01
+    assert s["fault_detection"]["max_input_violation_from_reaction_plus_1s"] == after
     episode = violation_episode(tr, sim.bounds, 5.0 - 1e-9)
     margin = _largest_excess(sim, tr, 5.0, det + 1.0)
     print(
@@ -325,24 +326,49 @@ def test_paper_flight_losing_a_motor_descends_but_two_cannot_hold_attitude():
     assert tilt.max() > 2.0 * sc.limits.tilt_max_deg or tr["v_z_mps"].max() > v_max
 
 
-def test_four_sub_uavs_geometric_with_a_bus_exclude_a_failed_motor():
-    """The geometric law needs the exclusion only; the bus's and the motor detector's
-    failures share the reconfiguration (no MPC to rebuild here)."""
+def _four_sub_uavs(**overrides):
+    """tests/test_fault_handling.py's 4-sub-UAV layout (sub-UAV 2 at the hub: the one
+    whose loss the other three survive), holding hover at the start."""
     sc = load_scenario("paper-flight")
     subs = [u.model_dump() for u in sc.sub_uav]
     hub = dict(subs[0], position_m=[0.0, 0.0, 0.0])
-    sc = with_overrides(
-        sc,
+    base = {
+        "sub_uav": [subs[0], hub, subs[1], subs[2]],
+        "platform.mass_kg": 1.0,
+        "target.position_m": [0.0, 0.0, 0.0],
+        "target.attitude_rotvec_rad": [0.0, 0.0, 0.0],
+        "duration_s": 4.0,
+    }
+    return with_overrides(sc, **(base | overrides))
+
+
+def test_precomputed_single_failures_switch_without_a_rebuild():
+    """[fault_detection] precompute: gmpc computes every single-failure plan before the
+    run (here only the hub's loss keeps rank 6); the detection then only switches."""
+    sc = _four_sub_uavs(
+        **{
+            "fault_detection.precompute": True,
+            "fault": [{"sub_uav": 2, "at_s": 1.0, "kind": "thrust_lost"}],
+        }
+    )
+    sim, tr, s = _fly(sc)
+    entry = _motor_entry(s, 2)
+    assert entry["reaction"].endswith("controller rebuilt (precomputed)")
+    assert s["solver"]["reconfigurations"][0]["cached"] is True
+    assert s["status"] == "converged", s["message"]
+    assert s["joint_limit_contact_s"] == 0.0
+    print(f"4 sub-UAVs, precomputed: switch {s['solver']['reconfiguration_time_s'][0]:.4f} s")
+
+
+def test_four_sub_uavs_geometric_with_a_bus_exclude_a_failed_motor():
+    """The geometric law needs the exclusion only; the bus's and the motor detector's
+    failures share the reconfiguration (no MPC to rebuild here)."""
+    sc = _four_sub_uavs(
         **{
             "controller.kind": "geometric",
-            "sub_uav": [subs[0], hub, subs[1], subs[2]],
-            "platform.mass_kg": 1.0,
-            "target.position_m": [0.0, 0.0, 0.0],
-            "target.attitude_rotvec_rad": [0.0, 0.0, 0.0],
-            "duration_s": 4.0,
             "bus": {},
             "fault": [{"sub_uav": 2, "at_s": 0.5, "kind": "thrust_lost"}],
-        },
+        }
     )
     sim, tr, s = _fly(sc)
     entry = _motor_entry(s, 2)

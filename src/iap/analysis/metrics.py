@@ -249,7 +249,12 @@ def summarize(result, model, bounds: WrenchBounds) -> dict:
     bus = getattr(result, "bus", None)
     summary["faults"] = ([] if bus is None else bus.get("faults", [])) + motor_records
     if motor is not None and motor.get("detector") is not None:
-        summary["fault_detection"] = motor["detector"] | {"reactions": motor["reactions"]}
+        fd = summary["fault_detection"] = motor["detector"] | {"reactions": motor["reactions"]}
+        first = min((r["t_s"] for r in motor["reactions"]), default=None)
+        # the applied wrench against U from one second after the first reaction on
+        fd["max_input_violation_from_reaction_plus_1s"] = (
+            None if first is None or empty else max_input_violation_between(tr, bounds, first + 1.0)
+        )
     if bus is not None:
         summary["bus"] = bus
     return summary
