@@ -69,6 +69,7 @@ def check(
 
     Exit code: 0 valid and U producible, 1 U not producible (or the platform cannot
     hover), 2 invalid (every check `iap run` makes)."""
+    from iap.model.active_set import planning_model
     from iap.model.capability import check_wrench_capability
 
     if not SAMPLES_MIN <= samples <= SAMPLES_MAX:
@@ -108,12 +109,16 @@ def check(
     console.print(rep.describe())
     for w in warnings:
         console.print(f"warning: {w}", markup=False, soft_wrap=True)
-    sets = gmpc_terminal_sets(sc, model, sc_source(scenario), console)
+    plan_model = planning_model(sc, model)  # cones less allocation.cone_margin_deg
+    sets = gmpc_terminal_sets(sc, plan_model, sc_source(scenario), console)
     if sets:
         from iap.control.gmpc.plan import PlanLimits, plan_report
 
-        console.print("gmpc plan set (docs/gmpc.md):")
-        for line in plan_report(sc, model, PlanLimits.from_scenario(sc, model)):
+        console.print(
+            f"gmpc plan set (docs/gmpc.md; joint cones {sc.allocation.cone_margin_deg:g} deg "
+            "inside the physical ones, allocation.cone_margin_deg):"
+        )
+        for line in plan_report(sc, plan_model, PlanLimits.from_scenario(sc, plan_model)):
             console.print(f"  {line}")
         console.print("gmpc terminal sets (Propositions 1-2; levels computed and certified here):")
     for ts in sets:

@@ -134,9 +134,9 @@ def run(
     out_dir, replacing = out_dir_for_run(out, default, force, (sc.name, sc.controller.kind))
     if sc.controller.kind == "gmpc":  # gains without terminal sets: named, like `iap check`
         from iap.cli.check_cmd import gmpc_terminal_sets, sc_source
-        from iap.model.platform import PlatformModel
+        from iap.model.active_set import planning_model
 
-        gmpc_terminal_sets(sc, PlatformModel.from_scenario(sc), sc_source(scenario))
+        gmpc_terminal_sets(sc, planning_model(sc), sc_source(scenario))
     console = new_console(stderr=True)
     if replacing:
         console.print(f"replacing the previous run in {out_dir}", markup=False, soft_wrap=True)

@@ -40,3 +40,15 @@ def reduced_model(
             out, 0.0, np.maximum(model.joint_cone_rad - cone_margin_rad, np.radians(1.0))
         ),
     )
+
+
+def planning_model(scenario, model: PlatformModel | None = None) -> PlatformModel:
+    """The platform as the controller side plans it: ``model`` (default: the
+    scenario's) with every joint cone narrowed by ``allocation.cone_margin_deg``.
+
+    The allocation and the producible set use these cones; the plant keeps the
+    physical ones. The margin is what a sub-UAV's thrust axis overshoots its commanded
+    direction while it trails the turning MP (up to 2.9 deg in the initial-condition
+    campaign, docs/gmpc.md "Joint-cone margin")."""
+    base = PlatformModel.from_scenario(scenario) if model is None else model
+    return reduced_model(base, [], None, np.radians(scenario.allocation.cone_margin_deg))

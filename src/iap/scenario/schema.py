@@ -505,6 +505,13 @@ class AllocationConfig(_Strict):
             description="Torque against force weight in the closest producible wrench [N^2/(N m)^2]"
         ),
     ] = 100.0
+    # The allocation and the producible set keep every sub-UAV this far inside its joint
+    # cone: its thrust axis overshoots the command while it trails the turning MP
+    # (iap.model.active_set.planning_model; docs/gmpc.md "Joint-cone margin").
+    cone_margin_deg: Annotated[
+        Annotated[float, Strict(), Field(ge=0.0, le=30.0)],
+        Field(description="Margin inside each joint cone that allocation and plan keep [deg]"),
+    ] = 3.0
 
 
 class SubUavControl(_Strict):
@@ -812,7 +819,10 @@ class FaultDetection(_Strict):
     ] = 0.1
     cone_margin_deg: Annotated[
         Annotated[float, Strict(), Field(ge=0.0, le=30.0)],
-        Field(description="After an exclusion the rest are kept this far inside their cones [deg]"),
+        Field(
+            description="After an exclusion the rest are kept this far further inside their "
+            "cones, beyond allocation.cone_margin_deg [deg]"
+        ),
     ] = 3.0
     rebuild_mpc: Annotated[
         StrictBool,

@@ -38,6 +38,7 @@ from iap.faults.injection import MotorFaultInjection
 from iap.faults.motion_residual import MotionResidual
 from iap.faults.motor_detector import MotorFaultDetector
 from iap.faults.reconfigure import Reconfiguration
+from iap.model.active_set import planning_model
 from iap.model.platform import PlatformModel
 from iap.model.wrench_set import WrenchBounds
 from iap.scenario.schema import Scenario
@@ -105,9 +106,9 @@ class Simulation:
             sc.simulation.joint_limit_stiffness_nm_per_rad,
             sc.simulation.joint_limit_damping_nms_per_rad,
         )
-        csc, c_model, c_bounds = sc, self.model, self.bounds
+        csc, c_model, c_bounds = sc, planning_model(sc, self.model), self.bounds
         if controller_scenario is not None:
-            csc, c_model = controller_scenario, PlatformModel.from_scenario(controller_scenario)
+            csc, c_model = controller_scenario, planning_model(controller_scenario)
             c_bounds = WrenchBounds.from_limits(
                 csc.limits, c_model.mass_total_kg, c_model.gravity_mps2
             )
