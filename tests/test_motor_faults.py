@@ -44,6 +44,11 @@ def _fly(sc):
     return sim, result.trajectory, summarize(result, sim.model, sim.bounds)
 
 
+def _assert_flown_around(sim, tr, s, entry):
+    """Converged on the rest, no joint contact, inside U from detection + 1 s on."""
+    _assert_flown_around(sim, tr, s, entry)
+
+
 def _motor_entry(s, sub_uav):
     (entry,) = [f for f in s["faults"] if f.get("kind") and f["node"] == sub_uav]
     return entry
@@ -204,9 +209,7 @@ def test_paper_sim_loss_found_from_the_platforms_motion_alone():
     assert entry["detected_as"] == "thrust_lost" and 5.0 < entry["detected_at_s"] <= 5.25
     assert "the platform's motion" in s["fault_detection"]["reactions"][0]["cause"]
     assert s["fault_detection"]["detected"] == []  # the telemetry comparison is off
-    assert s["status"] == "converged", s["message"]
-    assert s["joint_limit_contact_s"] == 0.0
-    assert max_input_violation_between(tr, sim.bounds, entry["detected_at_s"] + 1.0) <= 0.01
+    _assert_flown_around(sim, tr, s, entry)
     print(f"paper-sim, sub-UAV 1 lost at 5 s, from motion only: {entry['reaction']}")
 
 
@@ -275,9 +278,7 @@ def test_paper_sim_motor_stuck_is_detected_and_flown_around():
     # the allocation counts its stuck thrust as a fixed force (along the MP's -z)
     f2 = sim.allocator.fixed_force_body_n[1]
     assert abs(-f2[2] - 8.0) < 0.5 and abs(f2[0]) + abs(f2[1]) == 0.0
-    assert s["status"] == "converged", s["message"]
-    assert s["joint_limit_contact_s"] == 0.0
-    assert max_input_violation_between(tr, sim.bounds, entry["detected_at_s"] + 1.0) <= 0.01
+    _assert_flown_around(sim, tr, s, entry)
     late = tr["t_s"] > entry["detected_at_s"] + 0.3
     assert np.all(np.abs(tr["thrust2_n"][late] - 8.0) < 0.05)
     print(f"paper-sim, sub-UAV 2 stuck at 8 N from 5 s: {entry['reaction']}")
