@@ -31,12 +31,13 @@ from cryptography.hazmat.primitives.ciphers import algorithms
 from cryptography.hazmat.primitives.kdf.hkdf import HKDF
 
 from iap.bus.codec import FD_PADDING_BYTE, fd_length
+from iap.errors import IapError
 
 FRESHNESS_BYTES = 4
 BROADCAST_KEY = "master"  # owner name of the master's broadcast key
 
 
-class AuthError(Exception):
+class AuthError(IapError):
     """A secured frame failed verification; ``reason`` is 'mac', 'replay' or 'length'."""
 
     def __init__(self, reason: str, detail: str):
