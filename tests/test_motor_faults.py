@@ -46,7 +46,9 @@ def _fly(sc):
 
 def _assert_flown_around(sim, tr, s, entry):
     """Converged on the rest, no joint contact, inside U from detection + 1 s on."""
-    _assert_flown_around(sim, tr, s, entry)
+    assert s["status"] == "converged", s["message"]
+    assert s["joint_limit_contact_s"] == 0.0
+    assert max_input_violation_between(tr, sim.bounds, entry["detected_at_s"] + 1.0) <= 0.01
 
 
 def _motor_entry(s, sub_uav):
