@@ -46,13 +46,18 @@ def cache_root() -> Path:
     return Path(base) / "acados"
 
 
+# The formulation's source as this process imported it: read once, at import, so that a
+# long-lived process (a campaign's worker) never files a solver built from the code it
+# runs under the name of a source edited on disk since.
+_SOURCE = Path(problem_module.__file__).read_bytes() + Path(__file__).read_bytes()
+
+
 def shape_key(ch: ChannelOcp, horizon: int, tag: str) -> str:
     """Cache name of a solver: the formulation's source, the shape, and the acados
     installation it links against (a solver built by another environment's acados
     would load a library that may no longer exist)."""
-    src = Path(problem_module.__file__).read_bytes() + Path(__file__).read_bytes()
     lib = str(acados_install_dir().resolve())
-    h = hashlib.sha256(src + f"{ch.name}|{horizon}|{tag}|{ch.layout.blocks}|{lib}".encode())
+    h = hashlib.sha256(_SOURCE + f"{ch.name}|{horizon}|{tag}|{ch.layout.blocks}|{lib}".encode())
     return f"iap_{ch.name}_{h.hexdigest()[:12]}"
 
 

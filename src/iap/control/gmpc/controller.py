@@ -126,13 +126,14 @@ class GmpcController(OuterController):
 
     # ---- set-up -----------------------------------------------------------------------
     def _row_layout(self) -> dict[str, slice]:
-        """Rows of the translational C x + D u <= ug: speed (soft), U's force polygon
-        (world frame), the producible force facets, the command's lead on F_a."""
+        """Rows of the translational C x + D u <= ug: speed and the command's lead on
+        F_a (both soft, in that order: acados softens the leading rows), U's force
+        polygon (world frame), the producible force facets (hard)."""
         sizes = [
-            ("speed", N_SPEED_FACETS),
+            ("speed", N_SPEED_FACETS),  # soft
+            ("lead", N_LEAD_ROWS if self.with_lag else 0),  # soft
             ("sides", N_FORCE_SIDES if self.frame == "world" else 0),
             ("producible", self.n_w),
-            ("lead", N_LEAD_ROWS if self.with_lag else 0),
         ]
         out, i = {}, 0
         for name, n in sizes:
@@ -213,7 +214,7 @@ class GmpcController(OuterController):
                 t.constraints_set(i, "uh", np.concatenate([np.ones(n_h_force), np.zeros(n_obs)]))
                 t.constraints_set(i, "lh", H_LOWER * np.ones(n_h))
             for f in ("zl", "zu", "Zl", "Zu"):
-                t.cost_set(i, f, ws * dt * np.ones(N_SPEED_FACETS + n_obs))
+                t.cost_set(i, f, ws * dt * np.ones(self.trans_ocp.ng_soft + n_obs))
             if i > 0:
                 r.constraints_set(i, "lbx", np.array([cos_tilt]))
                 r.constraints_set(i, "ubx", np.array([2.0]))

@@ -230,8 +230,10 @@ def translational_ocp(
         v+   = v + dt (g e3 + d_F / m) + (F dt + (F_a - F) tau (1 - e)) / m
         p+   = p + dt v + dt^2/2 (g e3 + d_F / m)
                + (F dt^2 / 2 + (F_a - F) tau (dt - tau (1 - e))) / m
-    and N_LEAD_ROWS hard rows |F - F_a|_inf <= lead (numbers set at run time) bound
-    how far the command may run ahead of the applied force. ``lag=False``: the
+    and N_LEAD_ROWS soft rows |F - F_a|_inf <= lead (numbers set at run time) bound
+    how far the command may run ahead of the applied force (soft: when the MP turns
+    fast, F_in turns with it faster than the lead allows, and the producible rows,
+    which are the hardware's, must win). ``lag=False``: the
     paper's x = (p0, v0) with the force applied at once (the benchmark formulations).
     ``n_obstacles`` spheres; ``n_producible_facets`` hard rows A_F R_k^T F <= b_F keep
     the force in the producible set's F_in (matrix set per stage from the planned
@@ -321,7 +323,7 @@ def translational_ocp(
         + (N_FORCE_SIDES if force_frame == "world" else 0)
         + n_producible_facets
         + (N_LEAD_ROWS if lag else 0),
-        ng_soft=N_SPEED_FACETS,
+        ng_soft=N_SPEED_FACETS + (N_LEAD_ROWS if lag else 0),
         ng_e=N_SPEED_FACETS,
     )
 
