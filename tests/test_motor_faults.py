@@ -44,6 +44,16 @@ def _fly(sc):
     return sim, result.trajectory, summarize(result, sim.model, sim.bounds)
 
 
+def _paper_sim_losing(sub_uav: int, **overrides):
+    """paper-sim over 14 s with ``sub_uav``'s motor lost at 5 s."""
+    return with_overrides(
+        load_scenario("paper-sim"),
+        duration_s=14.0,
+        fault=[{"sub_uav": sub_uav, "at_s": 5.0, "kind": "thrust_lost"}],
+        **overrides,
+    )
+
+
 def _assert_flown_around(sim, tr, s, entry):
     """Converged on the rest, no joint contact, inside U from detection + 1 s on."""
     assert s["status"] == "converged", s["message"]
@@ -200,12 +210,7 @@ def test_no_false_detection_without_a_fault(name):
 def test_paper_sim_loss_found_from_the_platforms_motion_alone():
     """No thrust telemetry (source "motion"): the wrench residual of the platform's
     measured motion, isolated over B's columns, finds sub-UAV 1."""
-    sc = with_overrides(
-        load_scenario("paper-sim"),
-        duration_s=14.0,
-        fault=[{"sub_uav": 1, "at_s": 5.0, "kind": "thrust_lost"}],
-        **{"fault_detection.source": "motion"},
-    )
+    sc = _paper_sim_losing(1, **{"fault_detection.source": "motion"})
     sim, tr, s = _fly(sc)
     entry = _motor_entry(s, 1)
     assert entry["detected_as"] == "thrust_lost" and 5.0 < entry["detected_at_s"] <= 5.25
@@ -216,11 +221,7 @@ def test_paper_sim_loss_found_from_the_platforms_motion_alone():
 
 
 def test_paper_sim_losing_sub_uav_1_at_5_s_converges_on_five():
-    sc = with_overrides(
-        load_scenario("paper-sim"),
-        duration_s=14.0,
-        fault=[{"sub_uav": 1, "at_s": 5.0, "kind": "thrust_lost"}],
-    )
+    sc = _paper_sim_losing(1)
     sim, tr, s = _fly(sc)
     entry = _motor_entry(s, 1)
     det = entry["detected_at_s"]

@@ -119,6 +119,8 @@ class GmpcController(OuterController):
         )
         self.setup_time_s = time.perf_counter() - t0
         self._reconfig_cache: dict = {}  # excluded set -> Reconfigured (reconfigure)
+        # what reconfigure() returns to when every sub-UAV flies again
+        self._plan_full = (self.plan, self.terminal_r, self.terminal_t, self.bounds)
         self._reconfigurations: list[dict] = []
         self._reconfig_times_s: list[float] = []  # wall clock, apart (replays skip it)
         self._configure()
@@ -167,9 +169,12 @@ class GmpcController(OuterController):
         return T_a / worst if worst > 1.0 else T_a
 
     def _terminal_sets(self, scenario) -> None:
-        self.terminal_r, self.terminal_t = terminal_sets(scenario, self.model, self.plan)
-        self.eps_t = max(self.terminal_t.level, 1e-9)
-        self.eps_r = max(self.terminal_r.level, 1e-9)
+        self._use_terminal_sets(*terminal_sets(scenario, self.model, self.plan))
+
+    def _use_terminal_sets(self, terminal_r, terminal_t) -> None:
+        self.terminal_r, self.terminal_t = terminal_r, terminal_t
+        self.eps_t = max(terminal_t.level, 1e-9)
+        self.eps_r = max(terminal_r.level, 1e-9)
 
     def _configure(self) -> None:
         """Weights, bounds, polytopes and slack penalties (fixed during a run)."""
@@ -203,9 +208,9 @@ class GmpcController(OuterController):
                 self.rot.set_matrix(i, "C", C_r)
             self.rot.set_matrix(i, "D", D_r)
             ug_i = ug_r.copy()
-            if i == 0:  # the applied torque at stage 0 is the measured state's
+            if i == 0 and self.with_lag:  # the applied torque at stage 0 is the state's
                 ug_i[N_TORQUE_FACETS : 2 * N_TORQUE_FACETS] = -H_LOWER
-            self.rot.set_constraint(i, "ug", ug_i if self.with_lag else tau_bounds)
+            self.rot.set_constraint(i, "ug", ug_i)
             self.rot.set_constraint(i, "lg", H_LOWER * np.ones(self.rot_ocp.ng))
             t.constraints_set(i, "lbu", lbu_t)
             t.constraints_set(i, "ubu", ubu_t)
@@ -329,13 +334,12 @@ class GmpcController(OuterController):
 
         t0 = time.perf_counter()
         excluded = np.flatnonzero(~np.asarray(active_mask, dtype=bool)).tolist()
-        if not hasattr(self, "_plan_full"):
-            self._plan_full = (self.plan, self.terminal_r, self.terminal_t, self.bounds)
         plan0, tr0, tt0, bounds0 = self._plan_full
         key = cache_key(excluded, fixed_thrust_n, cone_margin_rad)
         cached = key in self._reconfig_cache
         if not excluded:
-            self.plan, self.terminal_r, self.terminal_t = plan0, tr0, tt0
+            self.plan = plan0
+            self._use_terminal_sets(tr0, tt0)
             info = {"excluded_sub_uavs": []}
         else:
             if not cached:
@@ -349,11 +353,10 @@ class GmpcController(OuterController):
                     cone_margin_rad,
                 )
             rc = self._reconfig_cache[key]
-            self.plan, self.terminal_r, self.terminal_t = rc.plan, rc.terminal_r, rc.terminal_t
+            self.plan = rc.plan
+            self._use_terminal_sets(rc.terminal_r, rc.terminal_t)
             info = rc.describe()
         self.bounds = dataclasses.replace(bounds0, torque_norm_max_nm=self.plan.torque_nm)
-        self.eps_t = max(self.terminal_t.level, 1e-9)
-        self.eps_r = max(self.terminal_r.level, 1e-9)
         self._configure()  # weights, bounds, eps; the polytopes re-aligned next step
         self._last_ref_key = None  # every stage's parameters (eps) are sent again
         info = {k: v for k, v in info.items() if k != "elapsed_s"} | {"cached": cached}
@@ -369,7 +372,7 @@ class GmpcController(OuterController):
         from iap.control.gmpc.reconfigure import precompute
 
         t0 = time.perf_counter()
-        plan0 = getattr(self, "_plan_full", (self.plan,))[0]
+        plan0 = self._plan_full[0]
         self._reconfig_cache.update(
             precompute(
                 self.scenario,

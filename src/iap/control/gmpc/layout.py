@@ -62,6 +62,7 @@ class ParamTemplate:
         if unknown:
             raise KeyError(f"parameter blocks unknown: {sorted(unknown)}")
         self.free = [name for name in self._slices if name not in fixed]
+        self._free_set = frozenset(self.free)
         self._base = layout.pack(**fixed, **{n: np.zeros(self._size(n)) for n in self.free})
 
     def _size(self, name: str) -> int:
@@ -70,7 +71,7 @@ class ParamTemplate:
 
     def pack(self, **values) -> np.ndarray:
         """Every block not fixed, by name (flattened row-major); all required."""
-        if len(values) != len(self.free) or set(values) != set(self.free):
+        if values.keys() != self._free_set:
             raise KeyError(f"expected the parameter blocks {self.free}, got {sorted(values)}")
         out = self._base.copy()
         for name, v in values.items():
