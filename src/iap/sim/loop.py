@@ -298,7 +298,10 @@ class Simulation:
                 inputs = PlantInputs(thrust_sub * lim.thrust_gain, torque, disturbance, override)
                 state = plant.advance(state, inputs, self.dt, steps)
         except Exception as exc:  # a run that raises still keeps its log
-            counters.error = f"{type(exc).__name__}: {exc}"
+            if _caused_by_ctrl_c(exc):  # Ctrl-C inside a C extension comes back wrapped
+                counters.interrupted_at_s = k * self.dt
+            else:
+                counters.error = f"{type(exc).__name__}: {exc}"
         except KeyboardInterrupt:  # Ctrl-C: return what was simulated (status "interrupted")
             counters.interrupted_at_s = k * self.dt
         finally:
@@ -419,3 +422,17 @@ def _motor_record(injected: str, sub_uav: int, kind, at_s, reaction: dict | None
         "detected_as": d.kind,
         "reaction": f"{what} at {d.t_s:.3f} s: {reaction['detail']}",
     }
+
+
+def _caused_by_ctrl_c(exc: BaseException) -> bool:
+    """True when a KeyboardInterrupt is in ``exc``'s cause or context chain (a SIGINT
+    landing in compiled code, e.g. a SystemError 'returned a result with an exception
+    set')."""
+    seen: set[int] = set()
+    e: BaseException | None = exc
+    while e is not None and id(e) not in seen:
+        if isinstance(e, KeyboardInterrupt):
+            return True
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return False
