@@ -10,7 +10,8 @@ import cantools
 import numpy as np
 import pytest
 
-from iap.bus.codec import BASE_ID, FD_LENGTHS, CodecError, SwarmlinkCodec, dbc_path
+from iap.bus.codec import FD_LENGTHS, CodecError, SwarmlinkCodec
+from iap.bus.dbc import BASE_ID, DbcError, dbc_path, load_pair
 
 FIXTURES = Path(__file__).parent / "fixtures" / "bus"
 
@@ -132,3 +133,33 @@ def test_telemetry_frames_per_kind():
         assert aux["rate_z"] == pytest.approx(
             c.message(names[-1]).get_signal_by_name("rate_z").maximum)  # clipped, not wrapped
         assert aux["applied_group"] == 300 % c.applied_group_modulus
+
+
+def _dbc_texts():
+    return dbc_path(False).read_text(), dbc_path(True).read_text()
+
+
+def test_ids_senders_broadcast_and_value_tables_come_from_the_dbc():
+    _, _, messages = load_pair(*_dbc_texts())
+    assert messages.base_id == BASE_ID
+    assert messages.base_id["SETPOINT"] == 0x040 and messages.base_id["TELEMETRY"] == 0x080
+    assert messages.broadcast == {"EMERGENCY", "COMMIT", "HEARTBEAT_MASTER"}
+    assert messages.sent_by("MASTER") == {"EMERGENCY", "COMMAND", "SETPOINT", "COMMIT",
+                                          "HEARTBEAT_MASTER"}
+    assert messages.sent_by("SUBUAV") == {"TELEMETRY_ATT", "TELEMETRY_AUX", "TELEMETRY",
+                                          "HEARTBEAT_NODE"}
+
+
+@pytest.mark.parametrize("edit,match", [
+    (("BO_ 64 SETPOINT: 12 MASTER", "BO_ 65 SETPOINT: 12 MASTER"), "SETPOINT.*address bits"),
+    (("BO_ 64 SETPOINT: 12 MASTER", "BO_ 256 SETPOINT: 12 MASTER"), "SETPOINT.*expected the same"),
+    (("BO_ 32 COMMAND: 4 MASTER", "BO_ 32 COMMAND: 4 SUBUAV"), "COMMAND"),
+    (('BA_ "SwarmlinkBroadcast" BO_ 96 1;', ""), "COMMIT.*expected the same"),
+    (('VAL_ 192 mode 0 "BOOT" 1 "RUN"', 'VAL_ 192 mode 0 "BOOT" 1 "GO"'), "mode VAL_"),
+    (("BO_ 224 HEARTBEAT_NODE: 6 SUBUAV", "BO_ 224 HEARTBEAT_NODE: 6 OTHER"), "sender"),
+])
+def test_inconsistent_dbc_files_are_refused_at_load(edit, match):
+    classic, fd = _dbc_texts()
+    assert edit[0] in fd
+    with pytest.raises(DbcError, match=match):
+        load_pair(classic, fd.replace(edit[0], edit[1]))

@@ -3,7 +3,8 @@
 ID map (11-bit standard IDs, the same for classic CAN and CAN FD): bits 10..5 are the
 function, bits 4..0 the address of the sub-UAV (address = sub-UAV number - 1, 0..31).
 The DBC files define each function once, at its base ID (address 0); the codec adds
-and removes the address. A lower ID wins arbitration, so the order of the functions
+and removes the address. IDs, senders and broadcast flags come from the DBC files
+(:mod:`iap.bus.dbc`). A lower ID wins arbitration, so the order of the functions
 is their priority: EMERGENCY > COMMAND > SETPOINT > COMMIT > TELEMETRY > HEARTBEAT.
 
 Quaternions are world (NED) from body (FRD), scalar first in our API (``q_wxyz``).
@@ -14,40 +15,32 @@ Classic SETPOINT/TELEMETRY_ATT carry (x, y, z) only, with w >= 0 reconstructed (
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cache
-from importlib import resources
 
 import cantools
 import numpy as np
 
+from iap.bus.dbc import (  # noqa: F401  (FROM_MASTER: still imported from here by nodes)
+    ADDRESS_MASK,
+    BASE_ID,
+    BROADCAST,
+    FROM_MASTER,
+    MAX_NODES,
+    SUB_UAV,
+    Action,
+    Command,
+    MasterMode,
+    NodeMode,
+    database,
+)
 from iap.errors import IapError
 
-MAX_NODES = 32  # 5 address bits
-ADDRESS_BITS = 5
-ADDRESS_MASK = (1 << ADDRESS_BITS) - 1
+# name -> value maps of the DBC's value tables (until the nodes use the enums)
+NODE_MODES = {m.name: m.value for m in NodeMode}
+MASTER_MODES = {m.name: m.value for m in MasterMode}
+ACTIONS = {m.name: m.value for m in Action}
+COMMANDS = {m.name: m.value for m in Command}
 
-#: Base ID of each function; per-node functions add the address.
-BASE_ID = {
-    "EMERGENCY": 0x000,
-    "COMMAND": 0x020,
-    "SETPOINT": 0x040,
-    "COMMIT": 0x060,
-    "TELEMETRY_ATT": 0x080,  # classic
-    "TELEMETRY": 0x080,  # CAN FD: one frame with everything
-    "TELEMETRY_AUX": 0x0A0,  # classic
-    "HEARTBEAT_MASTER": 0x0C0,
-    "HEARTBEAT_NODE": 0x0E0,
-}
-#: Functions sent by the master to every sub-UAV (address field 0).
-BROADCAST = frozenset({"EMERGENCY", "COMMIT", "HEARTBEAT_MASTER"})
-#: Functions the master sends (the others are sent by sub-UAVs).
-FROM_MASTER = frozenset({"EMERGENCY", "COMMAND", "SETPOINT", "COMMIT", "HEARTBEAT_MASTER"})
-
-NODE_MODES = {"BOOT": 0, "STANDBY": 1, "ACTIVE": 2, "FAILSAFE": 3, "EMERGENCY": 4}
-MASTER_MODES = {"BOOT": 0, "RUN": 1, "HOLD": 2, "EMERGENCY": 3}
-ACTIONS = {"NONE": 0, "KILL": 1, "LAND": 2, "HOLD": 3}
-COMMANDS = {"NONE": 0, "ARM": 1, "DISARM": 2, "RESUME": 3}
-HEALTH_ARMED, HEALTH_FAILSAFE, HEALTH_SATURATED, HEALTH_REJECTS = 1, 2, 4, 8
+HEALTH_ARMED, HEALTH_FAILSAFE, HEALTH_SATURATED, HEALTH_REJECTS = 1, 2, 4, 8  # bits
 
 #: Valid CAN FD payload lengths (DLC 0..15).
 FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
@@ -82,36 +75,27 @@ def fd_length(n_bytes: int) -> int:
     raise CodecError(f"payload of {n_bytes} bytes: expected at most 64 bytes for CAN FD")
 
 
-@cache
-def _database(fd: bool):
-    name = "swarmlink_fd.dbc" if fd else "swarmlink.dbc"
-    text = resources.files("iap.bus").joinpath(name).read_text()
-    return cantools.database.load_string(text, database_format="dbc")
-
-
-def dbc_path(fd: bool):
-    """The shipped DBC file (a Traversable; ``str()`` of it is a path for installed packages)."""
-    return resources.files("iap.bus").joinpath("swarmlink_fd.dbc" if fd else "swarmlink.dbc")
-
-
 class SwarmlinkCodec:
     """Encode and decode Swarmlink frames for one bus kind (classic or CAN FD)."""
 
     def __init__(self, fd: bool = False):
         self.fd = fd
-        self.db = _database(fd)
+        self.db = database(fd)
         self._by_base = {m.frame_id: m for m in self.db.messages}
         # modulus of each sequence counter, from the DBC signal widths
         sp = self.db.get_message_by_name("SETPOINT")
         cm = self.db.get_message_by_name("COMMIT")
-        tel = "TELEMETRY" if fd else "TELEMETRY_AUX"
         self.setpoint_group_modulus = 1 << sp.get_signal_by_name("group_seq").length
         self.commit_group_modulus = 1 << cm.get_signal_by_name("group_seq").length
-        self.applied_group_modulus = (
-            1 << self.db.get_message_by_name(tel).get_signal_by_name("applied_group").length
-        )
         self.thrust_max_n = float(sp.get_signal_by_name("thrust").maximum)
-        self.telemetry_names = ("TELEMETRY",) if fd else ("TELEMETRY_ATT", "TELEMETRY_AUX")
+        #: the telemetry frame(s) of one sub-UAV, in ID order (two classic, one FD)
+        self.telemetry_names = tuple(
+            m.name
+            for m in sorted(self.db.messages, key=lambda m: m.frame_id)
+            if m.senders == [SUB_UAV] and m.name.startswith("TELEMETRY")
+        )
+        status = self.db.get_message_by_name(self.telemetry_names[-1])
+        self.applied_group_modulus = 1 << status.get_signal_by_name("applied_group").length
 
     # ---- generic --------------------------------------------------------------------
     def message(self, name: str):
@@ -120,6 +104,11 @@ class SwarmlinkCodec:
         except KeyError:
             names = [m.name for m in self.db.messages]
             raise CodecError(f"message {name!r}: expected one of {names}") from None
+
+    def name_of(self, arbitration_id: int) -> str | None:
+        """The message of a frame ID (any address), None when not a Swarmlink function."""
+        msg = self._by_base.get(arbitration_id & ~ADDRESS_MASK)
+        return None if msg is None else msg.name
 
     def payload_length(self, name: str) -> int:
         return self.message(name).length
@@ -229,14 +218,12 @@ class SwarmlinkCodec:
             "applied_group": applied_group % self.applied_group_modulus,
         }
         if self.fd:
-            return [
-                self.encode(
-                    "TELEMETRY", {**att, **aux, "thrust": thrust, "seq": seq % 65536}, address
-                )
-            ]
+            parts = [{**att, **aux, "thrust": thrust}]
+        else:
+            parts = [{**att, "thrust": thrust}, aux]
         return [
-            self.encode("TELEMETRY_ATT", {**att, "thrust": thrust, "seq": seq % 16}, address),
-            self.encode("TELEMETRY_AUX", {**aux, "seq": seq % 16}, address),
+            self.encode(name, {**s, "seq": seq % self.seq_modulus(name)}, address)
+            for name, s in zip(self.telemetry_names, parts, strict=True)
         ]
 
     def seq_modulus(self, name: str) -> int:
