@@ -8,9 +8,12 @@ import can
 import numpy as np
 
 from iap.bus.codec import SwarmlinkCodec
+from iap.bus.events import BusEvent, EventKind
 from iap.bus.faults import FaultSpec, FaultyBus
-from iap.bus.nodes import MasterNode, Measurement, NodeConfig, SlaveNode
+from iap.bus.master import MasterNode
+from iap.bus.node import Measurement, NodeConfig
 from iap.bus.secoc import SecOC
+from iap.bus.slave import SlaveNode
 
 TICK_S = 0.004  # the sub-UAVs' loop instant (250 Hz), as in the simulator
 SECRET = bytes(range(16))
@@ -89,11 +92,14 @@ class Rig:
             if each is not None:
                 each(self)
 
-    def first_event(self, kind, node=None):
+    def first_event(self, kind: EventKind, node=None) -> BusEvent | None:
         for e in self.events:
             if e.kind == kind and (node is None or e.node == node):
                 return e
         return None
+
+    def events_of(self, kind: EventKind, node=None) -> list[BusEvent]:
+        return [e for e in self.events if e.kind == kind and (node is None or e.node == node)]
 
     def close(self):
         for b in self.buses:

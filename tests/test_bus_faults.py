@@ -10,9 +10,12 @@ import numpy as np
 import pytest
 from bus_rig import TICK_S, Rig, virtual_bus
 
-from iap.bus.codec import NODE_MODES
+from iap.bus.dbc import Command, NodeMode
+from iap.bus.events import EventKind
 from iap.bus.faults import FaultSpec
-from iap.bus.nodes import FAILSAFE_HOLD_S, NodeConfig
+from iap.bus.master import DetectorState
+from iap.bus.node import NodeConfig
+from iap.bus.slave import FAILSAFE_HOLD_S
 
 CFG = NodeConfig()  # timeouts 0.1 s, telemetry 50 Hz, heartbeat 10 Hz, resend margin 6 ms
 
@@ -25,18 +28,17 @@ def test_random_loss_lost_setpoints_are_detected_and_resent():
               seed=4, config=cfg)
     rig.run_until(4.0)
     s1 = rig.slaves[0]
-    resends = [e for e in rig.events if e.kind == "setpoint_resent" and "address 0" in e.detail]
+    resends = [e for e in rig.events_of(EventKind.SETPOINT_RESENT) if e.address == 0]
     assert rig.buses[1].counts["rx_lost"] > 0
     assert resends, "a lost setpoint or commit must be re-sent"
     for e in resends:  # detected by the next telemetry after the margin
-        g = int(e.detail.rsplit(" ", 1)[1])
-        delay = e.t_s - rig.release_s[g]
+        delay = e.t_s - rig.release_s[e.group]
         assert CFG.resend_margin_s < delay <= 1 / CFG.telemetry_rate_hz + CFG.resend_margin_s \
             + 2 * TICK_S
     applied = s1.counts["groups_applied"]
     assert applied >= 0.8 * len(rig.sent)  # 64 % of groups get through without re-sends
     assert rig.slaves[1].counts["groups_applied"] >= len(rig.sent) - 1
-    assert not rig.master.failed and s1.mode == NODE_MODES["ACTIVE"]
+    assert not rig.master.failed and s1.mode == NodeMode.ACTIVE
     rig.close()
 
 
@@ -47,16 +49,15 @@ def test_burst_loss_longer_than_the_timeout_gives_failsafe_then_resume():
     rig.run_until(6.0)
     s1 = rig.slaves[0]
     assert rig.buses[1].counts["rx_lost_burst"] > 100
-    lost = [e for e in rig.events if e.kind == "master_lost" and e.node == "sub1"]
+    lost = rig.events_of(EventKind.MASTER_LOST, "sub1")
     assert lost, "a burst longer than master_timeout_s must trip the failsafe"
     for e in lost:
-        silent = float(e.detail.split()[2])
-        assert CFG.master_timeout_s - 1e-4 <= silent <= CFG.master_timeout_s + TICK_S + 1e-4
+        assert CFG.master_timeout_s - 1e-4 <= e.silent_s <= CFG.master_timeout_s + TICK_S + 1e-4
     assert rig.master.counts["resume_sent"] >= 1
     assert s1.counts["mode_changed"] >= 1  # FAILSAFE -> ACTIVE on RESUME
     rig.run_until(rig.t + 0.3)
     if not rig.buses[1]._burst_bad:
-        assert s1.mode == NODE_MODES["ACTIVE"]
+        assert s1.mode == NodeMode.ACTIVE
     rig.close()
 
 
@@ -82,22 +83,22 @@ def test_silent_sub_uav_is_suspect_then_dead_within_the_thresholds_never_killed(
     rig = Rig(n=3, faults={"sub2": FaultSpec(silent_from_s=t_silent)})
     rig.run_until(t_silent + 0.2)
     period = CFG.telemetry_period_s
-    sus = rig.first_event("node_suspect")
-    assert sus is not None and "address 1" in sus.detail
+    sus = rig.first_event(EventKind.NODE_SUSPECT)
+    assert sus is not None and sus.address == 1
     last_rx = rig.master.views[1].last_rx_s
     assert last_rx < t_silent
     # k1 whole periods missed: detected within node_timeout_s + one period + one instant
     assert CFG.node_timeout_s - period < sus.t_s - last_rx <= CFG.node_timeout_s + period + TICK_S
-    assert rig.first_event("node_failed") is None and rig.master.suspect == [1]
+    assert rig.first_event(EventKind.NODE_FAILED) is None and rig.master.suspect == [1]
     rig.run_until(t_silent + CFG.node_dead_s + 0.1)
-    e = rig.first_event("node_failed")
-    assert e is not None and "address 1" in e.detail
+    e = rig.first_event(EventKind.NODE_FAILED)
+    assert e is not None and e.address == 1
     assert CFG.node_dead_s - period < e.t_s - last_rx <= CFG.node_dead_s + period + TICK_S
     assert rig.master.failed == [1]
     # loss alone never kills: no EMERGENCY, it keeps its place in every COMMIT (the
     # allocation decides its thrust) and stays ACTIVE (its receiver still works)
-    assert rig.first_event("emergency_sent") is None
-    assert rig.slaves[1].mode == NODE_MODES["ACTIVE"] and rig.slaves[1].output()[1] > 0.0
+    assert rig.first_event(EventKind.EMERGENCY_SENT) is None
+    assert rig.slaves[1].mode == NodeMode.ACTIVE and rig.slaves[1].output()[1] > 0.0
     masks = _commit_masks(rig, rig.t)
     assert masks and all(m == 0b111 for m in masks)
     rig.close()
@@ -106,15 +107,15 @@ def test_silent_sub_uav_is_suspect_then_dead_within_the_thresholds_never_killed(
 def test_dead_sub_uav_heard_again_is_readmitted_after_n_good_periods():
     rig = Rig(n=3, faults={"sub2": FaultSpec(bus_off_from_s=0.3, bus_off_duration_s=2.0)})
     rig.run_until(2.5)
-    dead = rig.first_event("node_failed")
+    dead = rig.first_event(EventKind.NODE_FAILED)
     assert dead is not None and rig.master.failed == [1]  # heard again, not yet N periods
     rig.run_until(2.3 + CFG.readmit_periods * CFG.telemetry_period_s + 0.1)
-    back = rig.first_event("node_readmitted")
-    assert back is not None and "address 1" in back.detail and rig.master.failed == []
-    first_rx = min(e.t_s for e in rig.events if e.kind == "bus_off_recovered"
-                   and e.node == "sub2" and e.t_s >= 2.3)
+    back = rig.first_event(EventKind.NODE_READMITTED)
+    assert back is not None and back.address == 1 and rig.master.failed == []
+    first_rx = min(e.t_s for e in rig.events_of(EventKind.BUS_OFF_RECOVERED, "sub2")
+                   if e.t_s >= 2.3)
     assert back.t_s - first_rx >= (CFG.readmit_periods - 1) * CFG.telemetry_period_s
-    assert rig.slaves[1].mode == NODE_MODES["ACTIVE"]  # resumed, never killed
+    assert rig.slaves[1].mode == NodeMode.ACTIVE  # resumed, never killed
     rig.close()
 
 
@@ -124,17 +125,17 @@ def test_land_is_final_until_an_operator_resume():
     rig.master.land(rig.t, range(3))
     rig.run_until(1.0)
     for s in rig.slaves:
-        assert s.mode == NODE_MODES["FAILSAFE"] and s.landing
+        assert s.mode == NodeMode.FAILSAFE and s.landing
         assert s.output()[1] == pytest.approx(9.5)  # failsafe descent thrust, level
     assert rig.master.counts["command_resume"] == 0  # no automatic RESUME
     for a in range(3):  # an automatic RESUME (arg 0) is refused
-        rig.master.command(rig.t, a, "RESUME")
+        rig.master.command(rig.t, a, Command.RESUME)
     rig.run_until(rig.t + 0.05)
-    assert all(s.mode == NODE_MODES["FAILSAFE"] for s in rig.slaves)
-    assert rig.first_event("resume_ignored") is not None
+    assert all(s.mode == NodeMode.FAILSAFE for s in rig.slaves)
+    assert rig.first_event(EventKind.RESUME_IGNORED) is not None
     rig.master.operator_resume(rig.t)
     rig.run_until(rig.t + 0.1)
-    assert all(s.mode == NODE_MODES["ACTIVE"] and not s.landing for s in rig.slaves)
+    assert all(s.mode == NodeMode.ACTIVE and not s.landing for s in rig.slaves)
     rig.close()
 
 
@@ -143,17 +144,17 @@ def test_master_loss_sends_every_slave_to_failsafe_within_the_timeout():
     rig = Rig(n=3, faults={"master": FaultSpec(silent_from_s=t_silent)})
     rig.run_until(t_silent + 0.3)
     for s in rig.slaves:
-        e = rig.first_event("master_lost", s.name)
+        e = rig.first_event(EventKind.MASTER_LOST, s.name)
         assert e is not None
         assert e.t_s - t_silent <= CFG.master_timeout_s + TICK_S + 1e-9
-        assert CFG.master_timeout_s - 1e-4 <= float(e.detail.split()[2])
+        assert CFG.master_timeout_s - 1e-4 <= e.silent_s
         q, T = s.output()
-        assert s.mode == NODE_MODES["FAILSAFE"]
+        assert s.mode == NodeMode.FAILSAFE
         assert T == pytest.approx(s.thrust_n)  # first FAILSAFE_HOLD_S on the last setpoint
     rig.run_until(t_silent + CFG.master_timeout_s + FAILSAFE_HOLD_S + 2 * TICK_S)
     for s in rig.slaves:
         q, T = s.output()
-        assert rig.first_event("failsafe_level", s.name) is not None
+        assert rig.first_event(EventKind.FAILSAFE_LEVEL, s.name) is not None
         assert T == pytest.approx(9.5)  # failsafe thrust
         assert q[1] == pytest.approx(0.0) and q[2] == pytest.approx(0.0)  # level
     rig.close()
@@ -209,18 +210,18 @@ def test_master_bus_off_hold_and_resend_after_recovery(duration_s, slaves_failsa
     spec = FaultSpec(bus_off_from_s=t_off, bus_off_duration_s=duration_s)
     rig = Rig(n=3, faults={"master": spec})
     rig.run_until(t_off + duration_s + 0.3)
-    off = rig.first_event("bus_off", "master")
-    back = rig.first_event("bus_off_recovered", "master")
+    off = rig.first_event(EventKind.BUS_OFF, "master")
+    back = rig.first_event(EventKind.BUS_OFF_RECOVERED, "master")
     assert off is not None and t_off <= off.t_s <= t_off + TICK_S  # seen at the next instant
     assert back is not None and t_off + duration_s <= back.t_s <= t_off + duration_s + TICK_S
     # a group (the held one, or a new one due at that instant) goes out at once
-    assert rig.first_event("tx_recovered").t_s == back.t_s
+    assert rig.first_event(EventKind.TX_RECOVERED).t_s == back.t_s
     assert rig.master.counts["group_resent"] <= 1
     assert not rig.master.failed  # its own bus-off is not the sub-UAVs' fault
-    lost = [rig.first_event("master_lost", s.name) for s in rig.slaves]
+    lost = [rig.first_event(EventKind.MASTER_LOST, s.name) for s in rig.slaves]
     assert all(lost) == slaves_failsafe and any(lost) == slaves_failsafe
     for s in rig.slaves:  # everyone back to ACTIVE (RESUME after a failsafe)
-        assert s.mode == NODE_MODES["ACTIVE"]
+        assert s.mode == NodeMode.ACTIVE
         assert s.applied_group == rig.master.group or s.applied_group == rig.master.group - 1
     rig.close()
 
@@ -229,13 +230,13 @@ def test_sub_uav_bus_off_shorter_than_the_dead_threshold_is_transient():
     spec = FaultSpec(bus_off_from_s=0.3, bus_off_duration_s=1.0)
     rig = Rig(n=3, faults={"sub3": spec})
     rig.run_until(1.8)
-    e = rig.first_event("node_suspect")
-    assert e is not None and "address 2" in e.detail
+    e = rig.first_event(EventKind.NODE_SUSPECT)
+    assert e is not None and e.address == 2
     assert e.t_s - 0.3 <= CFG.node_timeout_s + CFG.telemetry_period_s + TICK_S + 1e-9
-    assert rig.first_event("node_failed") is None and rig.first_event("emergency_sent") is None
-    assert rig.first_event("node_recovered") is not None and rig.master.views[2].state == "healthy"
+    assert rig.first_event(EventKind.NODE_FAILED) is None and rig.first_event(EventKind.EMERGENCY_SENT) is None
+    assert rig.first_event(EventKind.NODE_RECOVERED) is not None and rig.master.views[2].state == DetectorState.HEALTHY
     assert rig.slaves[2].counts["bus_off"] == 1 and rig.slaves[2].counts["tx_failed"] > 0
-    assert rig.slaves[2].mode == NODE_MODES["ACTIVE"]
+    assert rig.slaves[2].mode == NodeMode.ACTIVE
     rig.close()
 
 
@@ -253,7 +254,7 @@ def test_unknown_ids_and_short_frames_are_counted_not_crashing():
 
 
 def test_implausible_setpoint_is_dropped_a_true_step_applied_one_group_late():
-    from iap.bus.nodes import SETPOINT_MAX_THRUST_STEP_N
+    from iap.bus.slave import SETPOINT_MAX_THRUST_STEP_N
 
     rig = Rig(n=3)
     rig.run_until(0.1)

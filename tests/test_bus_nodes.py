@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from bus_rig import Rig, virtual_bus
 
-from iap.bus.codec import NODE_MODES
+from iap.bus.dbc import Command, NodeMode
 
 
 @pytest.mark.parametrize("fd", [False, True], ids=["classic", "fd"])
@@ -67,7 +67,7 @@ def test_master_sees_telemetry(fd):
         assert v.q_wxyz is not None and np.allclose(v.q_wxyz, [1, 0, 0, 0], atol=1e-4)
         assert v.thrust_n == pytest.approx(10.0, abs=0.01)
         assert v.joint_angle_deg == pytest.approx(5.0, abs=0.5)
-        assert v.mode == NODE_MODES["ACTIVE"]
+        assert v.mode == NodeMode.ACTIVE
         assert not v.failed
     assert rig.master.counts["rx_lost_by_seq"] == 0
     rig.close()
@@ -77,11 +77,11 @@ def test_arm_and_disarm_commands():
     rig = Rig(n=3)
     rig.run_until(0.05)
     s = rig.slaves[2]
-    rig.master.command(rig.t, 2, "DISARM")
+    rig.master.command(rig.t, 2, Command.DISARM)
     rig.step()
-    assert s.mode == NODE_MODES["STANDBY"] and s.output()[1] == 0.0
-    rig.master.command(rig.t, 2, "ARM")
+    assert s.mode == NodeMode.STANDBY and s.output()[1] == 0.0
+    rig.master.command(rig.t, 2, Command.ARM)
     rig.run_until(rig.t + 0.05)
-    assert s.mode == NODE_MODES["ACTIVE"] and s.output()[1] > 5.0
-    assert rig.slaves[0].mode == NODE_MODES["ACTIVE"]  # addressed to sub 3 only
+    assert s.mode == NodeMode.ACTIVE and s.output()[1] > 5.0
+    assert rig.slaves[0].mode == NodeMode.ACTIVE  # addressed to sub 3 only
     rig.close()

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from bus_rig import SECRET, Rig, virtual_bus
 
-from iap.bus.codec import NODE_MODES
+from iap.bus.dbc import NodeMode
 from iap.bus.secoc import AuthError, SecOC, derive_key
 
 
@@ -54,7 +54,7 @@ def test_spoofed_setpoint_without_the_key_is_rejected():
     _send(attacker, tel.arbitration_id, forger.protect(tel.arbitration_id, tel.data, "2"))
     rig.master.step(rig.t)
     assert rig.master.counts["rx_rejected_mac"] == 1
-    assert rig.master.views[2].mode == NODE_MODES["ACTIVE"]
+    assert rig.master.views[2].mode == NodeMode.ACTIVE
     attacker.shutdown()
     rig.close()
 

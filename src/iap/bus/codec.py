@@ -19,26 +19,8 @@ from dataclasses import dataclass
 import cantools
 import numpy as np
 
-from iap.bus.dbc import (  # noqa: F401  (FROM_MASTER: still imported from here by nodes)
-    ADDRESS_MASK,
-    BASE_ID,
-    BROADCAST,
-    FROM_MASTER,
-    MAX_NODES,
-    SUB_UAV,
-    Action,
-    Command,
-    MasterMode,
-    NodeMode,
-    database,
-)
+from iap.bus.dbc import ADDRESS_MASK, BASE_ID, BROADCAST, MAX_NODES, SUB_UAV, database
 from iap.errors import IapError
-
-# name -> value maps of the DBC's value tables (until the nodes use the enums)
-NODE_MODES = {m.name: m.value for m in NodeMode}
-MASTER_MODES = {m.name: m.value for m in MasterMode}
-ACTIONS = {m.name: m.value for m in Action}
-COMMANDS = {m.name: m.value for m in Command}
 
 HEALTH_ARMED, HEALTH_FAILSAFE, HEALTH_SATURATED, HEALTH_REJECTS = 1, 2, 4, 8  # bits
 

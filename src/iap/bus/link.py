@@ -29,17 +29,19 @@ re-admission does not end it). A DEAD sub-UAV that the detector re-admits is put
 from __future__ import annotations
 
 import logging
-from dataclasses import asdict
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from iap.allocation.min_norm import MinNormAllocator
 from iap.bus.codec import SwarmlinkCodec
+from iap.bus.events import REJECTIONS, EventKind
 from iap.bus.faults import FaultSpec, FaultyBus
+from iap.bus.master import MasterNode
 from iap.bus.medium import SimBus, SimMedium
-from iap.bus.nodes import MasterNode, Measurement, NodeConfig, SlaveNode
+from iap.bus.node import Measurement, NodeConfig
 from iap.bus.secoc import BROADCAST_KEY, SecOC
+from iap.bus.slave import SlaveNode
 from iap.bus.timing import BusTiming
 from iap.control.base import Reference
 from iap.errors import ScenarioError
@@ -52,6 +54,25 @@ from iap.faults.reconfigure import (  # noqa: F401  (HOVER_*: imported from here
 
 LOG = logging.getLogger("iap.bus")
 MAX_EVENTS_IN_SUMMARY = 200
+
+
+_K = EventKind
+#: events that detect a fault (a "faults" entry's "detected_at_s" is the first of them)
+DETECTIONS = frozenset(
+    {
+        _K.NODE_SUSPECT,
+        _K.NODE_FAILED,
+        _K.MASTER_LOST,
+        _K.BUS_OFF,
+        _K.SETPOINT_RESENT,
+        _K.SETPOINT_MISSING,
+        _K.RX_ERROR_FRAME,
+        _K.TX_REFUSED,
+        *REJECTIONS,
+    }
+)
+#: the loop's reactions, named in a "faults" entry with their time
+REACTIONS = (_K.SUB_UAV_EXCLUDED, _K.SUB_UAV_READMITTED, _K.CONTROLLED_DESCENT)
 
 
 def percentiles(x) -> dict:
@@ -245,7 +266,7 @@ class BusLink:
                 self._handled_failed.discard(a)
                 if rc.readmit(a):
                     self.readmitted_sub_uavs.append(a + 1)
-                    self.master.event(t_s, "sub_uav_readmitted", f"sub-UAV {a + 1}")
+                    self.master.event(t_s, EventKind.SUB_UAV_READMITTED, address=a)
         for a in self.master.failed:
             if a in self._handled_failed:
                 continue
@@ -258,10 +279,10 @@ class BusLink:
                 r = rc.descend(t_s, a, "exclude_failed = false")
             if r["reaction"] == "excluded":
                 self.excluded_sub_uavs.append(a + 1)
-                self.master.event(t_s, "sub_uav_excluded", r["detail"])
+                self.master.event(t_s, EventKind.SUB_UAV_EXCLUDED, address=a, reason=r["detail"])
                 continue
             self.exclusion_impossible = True
-            self.master.event(t_s, "controlled_descent", f"sub-UAV {a + 1}: {r['detail']}")
+            self.master.event(t_s, EventKind.CONTROLLED_DESCENT, address=a, reason=r["detail"])
 
     def reference(self, t_s: float, ref: Reference, p_com_m, v_com_mps, R0) -> Reference:
         """The loop's reference (a controlled descent replaces it; see
@@ -331,21 +352,6 @@ class BusLink:
             )
         return out
 
-    _DETECTIONS = (
-        "node_suspect",
-        "node_failed",
-        "master_lost",
-        "bus_off",
-        "setpoint_resent",
-        "setpoint_missing",
-        "rx_rejected_invalid",
-        "rx_rejected_implausible",
-        "rx_rejected_mac",
-        "rx_rejected_replay",
-        "rx_error_frame",
-        "tx_refused",
-    )
-
     def _record(self, injected: str, node, t_from: float) -> dict:
         """One "faults" entry; ``node``: a sub-UAV number, "master" or "all"."""
         names = (
@@ -360,39 +366,35 @@ class BusLink:
                 return False
             if e.node in names and (e.node != "master" or addr is None):
                 return True
-            return (
-                addr is not None
-                and e.node == "master"
-                and (f"address {addr}" in e.detail or f"sub-UAV {node}" in e.detail)
-            )
+            return addr is not None and e.node == "master" and e.address == addr
 
         ev = [e for e in self.events if about(e)]
-        det = [e for e in ev if e.kind in self._DETECTIONS]
+        det = [e for e in ev if e.kind in DETECTIONS]
         kinds = [e.kind for e in ev]
-        dead = [e for e in ev if e.kind == "node_failed"]
+        dead = [e for e in ev if e.kind == _K.NODE_FAILED]
         parts = []
         if dead:
             parts.append(f"dead at {dead[0].t_s:.3f} s")
         for e in ev:
-            if e.kind in ("sub_uav_excluded", "sub_uav_readmitted", "controlled_descent"):
-                parts.append(f"{e.kind.replace('_', ' ')} at {e.t_s:.3f} s")
-        if self.descent is not None and node == "all" and "controlled_descent" not in kinds:
+            if e.kind in REACTIONS:
+                parts.append(f"{e.kind.value.replace('_', ' ')} at {e.t_s:.3f} s")
+        if self.descent is not None and node == "all" and _K.CONTROLLED_DESCENT not in kinds:
             parts.append(f"controlled descent at {self.descent['t_s']:.3f} s")
         tally = [
-            (kinds.count("node_suspect"), "suspect"),
-            (kinds.count("node_recovered"), "recovered"),
-            (kinds.count("failsafe_entered"), "failsafe"),
-            (kinds.count("resume_sent"), "resume"),
-            (kinds.count("setpoint_resent"), "re-send"),
-            (sum(k.startswith("rx_rejected") for k in kinds), "dropped frame"),
-            (kinds.count("bus_off"), "bus-off"),
+            (kinds.count(_K.NODE_SUSPECT), "suspect"),
+            (kinds.count(_K.NODE_RECOVERED), "recovered"),
+            (kinds.count(_K.FAILSAFE_ENTERED), "failsafe"),
+            (kinds.count(_K.RESUME_SENT), "resume"),
+            (kinds.count(_K.SETPOINT_RESENT), "re-send"),
+            (sum(k in REJECTIONS for k in kinds), "dropped frame"),
+            (kinds.count(_K.BUS_OFF), "bus-off"),
         ]
         counted = ", ".join(f"{k} {w}" for k, w in tally if k)
         if not dead and not parts:
             parts.append("transient, tolerated" + (f": {counted}" if counted else ""))
         elif counted:
             parts.append(counted)
-        if "emergency_received" in kinds:
+        if _K.EMERGENCY_RECEIVED in kinds:
             parts.append("emergency received")
         return {
             "injected": injected,
@@ -443,5 +445,5 @@ class BusLink:
             "counts": counts,
             "faults_injected": injected,
             "events_total": len(self.events),
-            "events": [asdict(e) for e in self.events[:MAX_EVENTS_IN_SUMMARY]],
+            "events": [e.as_dict() for e in self.events[:MAX_EVENTS_IN_SUMMARY]],
         }

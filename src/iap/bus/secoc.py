@@ -31,6 +31,7 @@ from cryptography.hazmat.primitives.ciphers import algorithms
 from cryptography.hazmat.primitives.kdf.hkdf import HKDF
 
 from iap.bus.codec import FD_PADDING_BYTE, fd_length
+from iap.bus.dbc import BROADCAST
 from iap.errors import IapError
 
 FRESHNESS_BYTES = 4
@@ -43,6 +44,12 @@ class AuthError(IapError):
     def __init__(self, reason: str, detail: str):
         self.reason = reason
         super().__init__(f"{reason}: {detail}")
+
+
+def key_owner(name: str, address: int) -> str:
+    """Owner of the key of a message: the broadcast key for the DBC's broadcast
+    functions, else the addressed (or sending) sub-UAV's."""
+    return BROADCAST_KEY if name in BROADCAST else str(address)
 
 
 def derive_key(secret: bytes, owner: str) -> bytes:

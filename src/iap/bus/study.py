@@ -22,9 +22,10 @@ from functools import lru_cache
 import numpy as np
 
 from iap.bus.codec import SwarmlinkCodec
+from iap.bus.dbc import MasterMode, NodeMode
 from iap.bus.link import BusLink, bus_timing, percentiles
-from iap.bus.nodes import Measurement
-from iap.bus.secoc import SecOC
+from iap.bus.node import Measurement
+from iap.bus.secoc import SecOC, key_owner
 from iap.bus.timing import BusTiming
 
 
@@ -71,8 +72,7 @@ def representative_frames(codec: SwarmlinkCodec, secoc: SecOC | None, rng, n_sam
     def wire(frame, name, address):
         data = frame.data
         if secoc is not None:
-            owner = "master" if name in ("COMMIT", "HEARTBEAT_MASTER") else str(address)
-            data = secoc.protect(frame.arbitration_id, data, owner)
+            data = secoc.protect(frame.arbitration_id, data, key_owner(name, address))
         return frame.arbitration_id, data
 
     for k in range(n_samples):
@@ -85,15 +85,17 @@ def representative_frames(codec: SwarmlinkCodec, secoc: SecOC | None, rng, n_sam
             wire(codec.commit(g, int(rng.integers(1, 1 << 32))), "COMMIT", 0)
         )
         tel = codec.telemetry(
-            a, q, rng.normal(scale=0.5, size=3), T, rng.uniform(0, 40), 1, 2, g, k
+            a, q, rng.normal(scale=0.5, size=3), T, rng.uniform(0, 40), 1, NodeMode.ACTIVE, g, k
         )
         for f, name in zip(tel, codec.telemetry_names, strict=True):
             out.setdefault(name, []).append(wire(f, name, a))
         hb = codec.encode(
-            "HEARTBEAT_NODE", {"mode": 2, "health": 1, "applied_group": g % 256, "seq": k % 256}, a
+            "HEARTBEAT_NODE",
+            {"mode": NodeMode.ACTIVE, "health": 1, "applied_group": g % 256, "seq": k % 256},
+            a,
         )
         out.setdefault("HEARTBEAT_NODE", []).append(wire(hb, "HEARTBEAT_NODE", a))
-        hbm = codec.encode("HEARTBEAT_MASTER", {"mode": 1, "seq": k % 256})
+        hbm = codec.encode("HEARTBEAT_MASTER", {"mode": MasterMode.RUN, "seq": k % 256})
         out.setdefault("HEARTBEAT_MASTER", []).append(wire(hbm, "HEARTBEAT_MASTER", 0))
     return out
 
@@ -136,7 +138,7 @@ def analyse(
 ) -> BusAnalysis:
     """Load (typical and worst case) and worst-case setpoint latency for n sub-UAVs."""
     times = message_times(timing, auth, mac_bytes, seed)
-    telemetry = ("TELEMETRY",) if timing.fd else ("TELEMETRY_ATT", "TELEMETRY_AUX")
+    telemetry = SwarmlinkCodec(timing.fd).telemetry_names
     rates = {
         "SETPOINT": n * setpoint_rate_hz,
         "COMMIT": setpoint_rate_hz,
