@@ -7,7 +7,10 @@ import numpy as np
 import pytest
 from bus_rig import Rig, virtual_bus
 
-from iap.bus.dbc import Command, NodeMode
+from iap.bus.codec import SwarmlinkCodec
+from iap.bus.dbc import Action, Command, DbcError, NodeMode
+from iap.bus.events import BusEvent, EventKind
+from iap.bus.slave import SlaveNode
 
 
 @pytest.mark.parametrize("fd", [False, True], ids=["classic", "fd"])
@@ -85,3 +88,47 @@ def test_arm_and_disarm_commands():
     assert s.mode == NodeMode.ACTIVE and s.output()[1] > 5.0
     assert rig.slaves[0].mode == NodeMode.ACTIVE  # addressed to sub 3 only
     rig.close()
+
+
+def test_events_are_typed_records_with_a_text_rendering():
+    e = BusEvent(1.5, "master", EventKind.NODE_SUSPECT, address=1, silent_s=0.1)
+    assert (e.kind, e.address, e.silent_s) == (EventKind.NODE_SUSPECT, 1, 0.1)
+    assert e.as_dict() == {"t_s": 1.5, "node": "master", "kind": "node_suspect",
+                           "detail": "address 1: silent for 0.1000 s"}
+    kill = BusEvent(0.0, "master", EventKind.EMERGENCY_SENT, action=Action.KILL, mask=0b10)
+    assert kill.detail == "KILL to mask 0x00000002"
+    back = BusEvent(0.0, "sub1", EventKind.MODE_CHANGED, mode_from=NodeMode.FAILSAFE,
+                    mode_to=NodeMode.ACTIVE)
+    assert back.detail == "FAILSAFE -> ACTIVE"
+    mac = BusEvent(0.0, "sub1", EventKind.RX_REJECTED_MAC, message="SETPOINT", frame_address=0,
+                   reason="mac: MAC mismatch")
+    assert mac.detail == "SETPOINT[0]: mac: MAC mismatch"
+
+
+def test_commands_and_emergencies_are_recorded_with_their_fields():
+    rig = Rig(n=3)
+    rig.run_until(0.05)
+    rig.master.land(rig.t, [0, 2])
+    rig.run_until(rig.t + 0.01)
+    sent = rig.first_event(EventKind.EMERGENCY_SENT)
+    assert (sent.node, sent.action, sent.mask) == ("master", Action.LAND, 0b101)
+    got = rig.events_of(EventKind.EMERGENCY_RECEIVED)
+    assert [(e.node, e.action) for e in got] == [("sub1", Action.LAND), ("sub3", Action.LAND)]
+    rig.master.operator_resume(rig.t, [2])
+    rig.run_until(rig.t + 0.01)
+    (resume,) = rig.events_of(EventKind.RESUME_SENT)
+    assert resume.address == 2 and resume.operator
+    (changed,) = rig.events_of(EventKind.MODE_CHANGED)
+    assert (changed.node, changed.mode_from, changed.mode_to) == (
+        "sub3", NodeMode.FAILSAFE, NodeMode.ACTIVE)
+    rig.close()
+
+
+def test_a_node_without_a_handler_for_a_message_it_receives_is_refused():
+    class Deaf(SlaveNode):
+        HANDLERS = {k: v for k, v in SlaveNode.HANDLERS.items() if k != "COMMIT"}
+
+    bus = virtual_bus("swarmlink-test-deaf")
+    with pytest.raises(DbcError, match="COMMIT"):
+        Deaf(bus, SwarmlinkCodec(False), 0)
+    bus.shutdown()
