@@ -27,8 +27,17 @@ def virtual_bus(channel: str) -> can.BusABC:
 class Rig:
     """Everything on one virtual channel; ``faults`` maps 'master' / 'sub1'.. to FaultSpec."""
 
-    def __init__(self, n=3, fd=False, auth=False, faults=None, config=None,
-                 setpoint_period_s=0.02, seed=0, algorithm="aes-cmac"):
+    def __init__(
+        self,
+        n=3,
+        fd=False,
+        auth=False,
+        faults=None,
+        config=None,
+        setpoint_period_s=0.02,
+        seed=0,
+        algorithm="aes-cmac",
+    ):
         self.t = 0.0
         self.n, self.fd = n, fd
         config = config or NodeConfig()
@@ -39,8 +48,12 @@ class Rig:
         self.buses = []
 
         def bus(name, k):
-            b = FaultyBus(virtual_bus(self.channel), faults.get(name, FaultSpec()),
-                          lambda: self.t, seed=seed * 100 + k)
+            b = FaultyBus(
+                virtual_bus(self.channel),
+                faults.get(name, FaultSpec()),
+                lambda: self.t,
+                seed=seed * 100 + k,
+            )
             self.buses.append(b)
             return b
 
@@ -48,12 +61,26 @@ class Rig:
             return SecOC.for_node(SECRET, owners, algorithm) if auth else None
 
         self.events = []
-        self.master = MasterNode(bus("master", 0), self.codec, range(n), config,
-                                 secoc(["master", *map(str, range(n))]), self.events)
+        self.master = MasterNode(
+            bus("master", 0),
+            self.codec,
+            range(n),
+            config,
+            secoc(["master", *map(str, range(n))]),
+            self.events,
+        )
         self.slaves = [
-            SlaveNode(bus(f"sub{i + 1}", i + 1), self.codec, i, config,
-                      secoc(["master", str(i)]), self.events, initial_thrust_n=10.0,
-                      failsafe_thrust_n=9.5, telemetry_phase_s=i * 0.004)
+            SlaveNode(
+                bus(f"sub{i + 1}", i + 1),
+                self.codec,
+                i,
+                config,
+                secoc(["master", str(i)]),
+                self.events,
+                initial_thrust_n=10.0,
+                failsafe_thrust_n=9.5,
+                telemetry_phase_s=i * 0.004,
+            )
             for i in range(n)
         ]
         self.sent: dict[int, dict] = {}  # group -> {address: (q, T)}

@@ -17,9 +17,7 @@ FIXTURES = Path(__file__).parent / "fixtures" / "bus"
 
 
 def _fixture(fd: bool) -> list[dict]:
-    return json.loads((FIXTURES / f"frames_{'fd' if fd else 'classic'}.json").read_text())[
-        "frames"
-    ]
+    return json.loads((FIXTURES / f"frames_{'fd' if fd else 'classic'}.json").read_text())["frames"]
 
 
 @pytest.mark.parametrize("fd", [False, True], ids=["classic", "fd"])
@@ -42,8 +40,9 @@ def test_hand_computed_bytes():
     c = SwarmlinkCodec(False)
     assert c.commit(0x12, 0x7).data == bytes([0x12, 0x07, 0x00, 0x00, 0x00])
     # q_x = 0.1 -> raw round(0.1 * 32767) = 3277 = 0x0CCD; thrust 20.55 N -> 2055 = 0x807
-    f = c.encode("SETPOINT", {"q_x": 0.1, "q_y": 0.0, "q_z": 0.0, "thrust": 20.55,
-                              "group_seq": 0xB})
+    f = c.encode(
+        "SETPOINT", {"q_x": 0.1, "q_y": 0.0, "q_z": 0.0, "thrust": 20.55, "group_seq": 0xB}
+    )
     assert f.data[:2] == bytes([0xCD, 0x0C])
     assert f.data[6] == 0x07 and f.data[7] == (0xB << 4) | 0x8
     assert f.arbitration_id == 0x040
@@ -82,8 +81,11 @@ def test_id_map_priorities_and_addressing():
         assert order[-1] == "HEARTBEAT_NODE"
         # 32 addresses per function, no overlap between functions
         all_ids = {c.frame_id(n, a) for n in ids for a in range(32)}
-        assert len(all_ids) == len({n for n in ids if n not in ("EMERGENCY", "COMMIT",
-                                                                "HEARTBEAT_MASTER")}) * 32 + 3
+        assert (
+            len(all_ids)
+            == len({n for n in ids if n not in ("EMERGENCY", "COMMIT", "HEARTBEAT_MASTER")}) * 32
+            + 3
+        )
         assert c.frame_id("SETPOINT", 31) < c.frame_id("COMMIT")  # commit after the group
 
 
@@ -125,13 +127,15 @@ def test_implausible_quaternion_is_rejected():
 def test_telemetry_frames_per_kind():
     for fd, names in ((False, ["TELEMETRY_ATT", "TELEMETRY_AUX"]), (True, ["TELEMETRY"])):
         c = SwarmlinkCodec(fd)
-        frames = c.telemetry(4, [0.98, 0.1, 0.1, 0.1], [0.5, -0.5, 100.0], 14.2, 30.0, 1, 2,
-                             300, 17)
+        frames = c.telemetry(
+            4, [0.98, 0.1, 0.1, 0.1], [0.5, -0.5, 100.0], 14.2, 30.0, 1, 2, 300, 17
+        )
         got = [c.decode(f.arbitration_id, f.data) for f in frames]
         assert [g.name for g in got] == names and all(g.address == 4 for g in got)
         aux = got[-1].signals
         assert aux["rate_z"] == pytest.approx(
-            c.message(names[-1]).get_signal_by_name("rate_z").maximum)  # clipped, not wrapped
+            c.message(names[-1]).get_signal_by_name("rate_z").maximum
+        )  # clipped, not wrapped
         assert aux["applied_group"] == 300 % c.applied_group_modulus
 
 
@@ -144,20 +148,35 @@ def test_ids_senders_broadcast_and_value_tables_come_from_the_dbc():
     assert messages.base_id == BASE_ID
     assert messages.base_id["SETPOINT"] == 0x040 and messages.base_id["TELEMETRY"] == 0x080
     assert messages.broadcast == {"EMERGENCY", "COMMIT", "HEARTBEAT_MASTER"}
-    assert messages.sent_by("MASTER") == {"EMERGENCY", "COMMAND", "SETPOINT", "COMMIT",
-                                          "HEARTBEAT_MASTER"}
-    assert messages.sent_by("SUBUAV") == {"TELEMETRY_ATT", "TELEMETRY_AUX", "TELEMETRY",
-                                          "HEARTBEAT_NODE"}
+    assert messages.sent_by("MASTER") == {
+        "EMERGENCY",
+        "COMMAND",
+        "SETPOINT",
+        "COMMIT",
+        "HEARTBEAT_MASTER",
+    }
+    assert messages.sent_by("SUBUAV") == {
+        "TELEMETRY_ATT",
+        "TELEMETRY_AUX",
+        "TELEMETRY",
+        "HEARTBEAT_NODE",
+    }
 
 
-@pytest.mark.parametrize("edit,match", [
-    (("BO_ 64 SETPOINT: 12 MASTER", "BO_ 65 SETPOINT: 12 MASTER"), "SETPOINT.*address bits"),
-    (("BO_ 64 SETPOINT: 12 MASTER", "BO_ 256 SETPOINT: 12 MASTER"), "SETPOINT.*expected the same"),
-    (("BO_ 32 COMMAND: 4 MASTER", "BO_ 32 COMMAND: 4 SUBUAV"), "COMMAND"),
-    (('BA_ "SwarmlinkBroadcast" BO_ 96 1;', ""), "COMMIT.*expected the same"),
-    (('VAL_ 192 mode 0 "BOOT" 1 "RUN"', 'VAL_ 192 mode 0 "BOOT" 1 "GO"'), "mode VAL_"),
-    (("BO_ 224 HEARTBEAT_NODE: 6 SUBUAV", "BO_ 224 HEARTBEAT_NODE: 6 OTHER"), "sender"),
-])
+@pytest.mark.parametrize(
+    "edit,match",
+    [
+        (("BO_ 64 SETPOINT: 12 MASTER", "BO_ 65 SETPOINT: 12 MASTER"), "SETPOINT.*address bits"),
+        (
+            ("BO_ 64 SETPOINT: 12 MASTER", "BO_ 256 SETPOINT: 12 MASTER"),
+            "SETPOINT.*expected the same",
+        ),
+        (("BO_ 32 COMMAND: 4 MASTER", "BO_ 32 COMMAND: 4 SUBUAV"), "COMMAND"),
+        (('BA_ "SwarmlinkBroadcast" BO_ 96 1;', ""), "COMMIT.*expected the same"),
+        (('VAL_ 192 mode 0 "BOOT" 1 "RUN"', 'VAL_ 192 mode 0 "BOOT" 1 "GO"'), "mode VAL_"),
+        (("BO_ 224 HEARTBEAT_NODE: 6 SUBUAV", "BO_ 224 HEARTBEAT_NODE: 6 OTHER"), "sender"),
+    ],
+)
 def test_inconsistent_dbc_files_are_refused_at_load(edit, match):
     classic, fd = _dbc_texts()
     assert edit[0] in fd

@@ -24,8 +24,13 @@ def test_random_loss_lost_setpoints_are_detected_and_resent():
     # groups every 100 ms, so a re-send (after the next telemetry) is what recovers; the
     # master timeout spans more than two group periods (the schema enforces that)
     cfg = NodeConfig(master_timeout_s=0.35)
-    rig = Rig(n=3, faults={"sub1": FaultSpec(rx_loss_probability=0.2)}, setpoint_period_s=0.1,
-              seed=4, config=cfg)
+    rig = Rig(
+        n=3,
+        faults={"sub1": FaultSpec(rx_loss_probability=0.2)},
+        setpoint_period_s=0.1,
+        seed=4,
+        config=cfg,
+    )
     rig.run_until(4.0)
     s1 = rig.slaves[0]
     resends = [e for e in rig.events_of(EventKind.SETPOINT_RESENT) if e.address == 0]
@@ -33,8 +38,11 @@ def test_random_loss_lost_setpoints_are_detected_and_resent():
     assert resends, "a lost setpoint or commit must be re-sent"
     for e in resends:  # detected by the next telemetry after the margin
         delay = e.t_s - rig.release_s[e.group]
-        assert CFG.resend_margin_s < delay <= 1 / CFG.telemetry_rate_hz + CFG.resend_margin_s \
-            + 2 * TICK_S
+        assert (
+            CFG.resend_margin_s
+            < delay
+            <= 1 / CFG.telemetry_rate_hz + CFG.resend_margin_s + 2 * TICK_S
+        )
     applied = s1.counts["groups_applied"]
     assert applied >= 0.8 * len(rig.sent)  # 64 % of groups get through without re-sends
     assert rig.slaves[1].counts["groups_applied"] >= len(rig.sent) - 1
@@ -112,8 +120,9 @@ def test_dead_sub_uav_heard_again_is_readmitted_after_n_good_periods():
     rig.run_until(2.3 + CFG.readmit_periods * CFG.telemetry_period_s + 0.1)
     back = rig.first_event(EventKind.NODE_READMITTED)
     assert back is not None and back.address == 1 and rig.master.failed == []
-    first_rx = min(e.t_s for e in rig.events_of(EventKind.BUS_OFF_RECOVERED, "sub2")
-                   if e.t_s >= 2.3)
+    first_rx = min(
+        e.t_s for e in rig.events_of(EventKind.BUS_OFF_RECOVERED, "sub2") if e.t_s >= 2.3
+    )
     assert back.t_s - first_rx >= (CFG.readmit_periods - 1) * CFG.telemetry_period_s
     assert rig.slaves[1].mode == NodeMode.ACTIVE  # resumed, never killed
     rig.close()
@@ -178,8 +187,17 @@ def test_corruption_past_the_crc_classic_is_counted_and_gross_errors_rejected():
     q, _ = s1.output()
     assert np.linalg.norm(q) == pytest.approx(1.0)  # always a unit quaternion
     junk = virtual_bus(rig.channel)  # a corrupted SETPOINT with |(x, y, z)| > 1
-    f = rig.codec.encode("SETPOINT", {"q_x": 0.9, "q_y": 0.9, "q_z": 0.0, "thrust": 30.0,
-                                      "group_seq": (rig.master.group + 1) % 16}, 0)
+    f = rig.codec.encode(
+        "SETPOINT",
+        {
+            "q_x": 0.9,
+            "q_y": 0.9,
+            "q_z": 0.0,
+            "thrust": 30.0,
+            "group_seq": (rig.master.group + 1) % 16,
+        },
+        0,
+    )
     before = s1.counts["rx_rejected_invalid"]
     junk.send(can.Message(arbitration_id=f.arbitration_id, data=f.data, is_extended_id=False))
     s1.step(rig.t)
@@ -189,11 +207,13 @@ def test_corruption_past_the_crc_classic_is_counted_and_gross_errors_rejected():
 
 
 def test_corruption_past_the_crc_fd_with_mac_is_always_rejected():
-    rig = Rig(n=3, fd=True, auth=True, faults={"sub1": FaultSpec(rx_corrupt_probability=0.5)},
-              seed=3)
+    rig = Rig(
+        n=3, fd=True, auth=True, faults={"sub1": FaultSpec(rx_corrupt_probability=0.5)}, seed=3
+    )
     applied = []
-    rig.run_until(2.0, lambda r: applied.append((r.slaves[0].applied_group,
-                                                 r.slaves[0].output()[1])))
+    rig.run_until(
+        2.0, lambda r: applied.append((r.slaves[0].applied_group, r.slaves[0].output()[1]))
+    )
     s1 = rig.slaves[0]
     assert s1.counts["rx_rejected_mac"] > 20
     assert s1.counts["rx_rejected_invalid"] == 0  # nothing corrupted got as far as decoding
@@ -233,8 +253,14 @@ def test_sub_uav_bus_off_shorter_than_the_dead_threshold_is_transient():
     e = rig.first_event(EventKind.NODE_SUSPECT)
     assert e is not None and e.address == 2
     assert e.t_s - 0.3 <= CFG.node_timeout_s + CFG.telemetry_period_s + TICK_S + 1e-9
-    assert rig.first_event(EventKind.NODE_FAILED) is None and rig.first_event(EventKind.EMERGENCY_SENT) is None
-    assert rig.first_event(EventKind.NODE_RECOVERED) is not None and rig.master.views[2].state == DetectorState.HEALTHY
+    assert (
+        rig.first_event(EventKind.NODE_FAILED) is None
+        and rig.first_event(EventKind.EMERGENCY_SENT) is None
+    )
+    assert (
+        rig.first_event(EventKind.NODE_RECOVERED) is not None
+        and rig.master.views[2].state == DetectorState.HEALTHY
+    )
     assert rig.slaves[2].counts["bus_off"] == 1 and rig.slaves[2].counts["tx_failed"] > 0
     assert rig.slaves[2].mode == NodeMode.ACTIVE
     rig.close()
@@ -265,8 +291,9 @@ def test_implausible_setpoint_is_dropped_a_true_step_applied_one_group_late():
 
     def send(T, g):
         for f in (rig.codec.setpoint(1, q0, T, g), rig.codec.commit(g, 1 << 1)):
-            inject.send(can.Message(arbitration_id=f.arbitration_id, data=f.data,
-                                    is_extended_id=False))
+            inject.send(
+                can.Message(arbitration_id=f.arbitration_id, data=f.data, is_extended_id=False)
+            )
         s2.step(rig.t)
 
     g = rig.master.group

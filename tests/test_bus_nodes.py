@@ -93,15 +93,26 @@ def test_arm_and_disarm_commands():
 def test_events_are_typed_records_with_a_text_rendering():
     e = BusEvent(1.5, "master", EventKind.NODE_SUSPECT, address=1, silent_s=0.1)
     assert (e.kind, e.address, e.silent_s) == (EventKind.NODE_SUSPECT, 1, 0.1)
-    assert e.as_dict() == {"t_s": 1.5, "node": "master", "kind": "node_suspect",
-                           "detail": "address 1: silent for 0.1000 s"}
+    assert e.as_dict() == {
+        "t_s": 1.5,
+        "node": "master",
+        "kind": "node_suspect",
+        "detail": "address 1: silent for 0.1000 s",
+    }
     kill = BusEvent(0.0, "master", EventKind.EMERGENCY_SENT, action=Action.KILL, mask=0b10)
     assert kill.detail == "KILL to mask 0x00000002"
-    back = BusEvent(0.0, "sub1", EventKind.MODE_CHANGED, mode_from=NodeMode.FAILSAFE,
-                    mode_to=NodeMode.ACTIVE)
+    back = BusEvent(
+        0.0, "sub1", EventKind.MODE_CHANGED, mode_from=NodeMode.FAILSAFE, mode_to=NodeMode.ACTIVE
+    )
     assert back.detail == "FAILSAFE -> ACTIVE"
-    mac = BusEvent(0.0, "sub1", EventKind.RX_REJECTED_MAC, message="SETPOINT", frame_address=0,
-                   reason="mac: MAC mismatch")
+    mac = BusEvent(
+        0.0,
+        "sub1",
+        EventKind.RX_REJECTED_MAC,
+        message="SETPOINT",
+        frame_address=0,
+        reason="mac: MAC mismatch",
+    )
     assert mac.detail == "SETPOINT[0]: mac: MAC mismatch"
 
 
@@ -120,7 +131,10 @@ def test_commands_and_emergencies_are_recorded_with_their_fields():
     assert resume.address == 2 and resume.operator
     (changed,) = rig.events_of(EventKind.MODE_CHANGED)
     assert (changed.node, changed.mode_from, changed.mode_to) == (
-        "sub3", NodeMode.FAILSAFE, NodeMode.ACTIVE)
+        "sub3",
+        NodeMode.FAILSAFE,
+        NodeMode.ACTIVE,
+    )
     rig.close()
 
 

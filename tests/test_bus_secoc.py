@@ -12,8 +12,15 @@ from iap.bus.secoc import AuthError, SecOC, derive_key
 
 
 def _send(bus, arbitration_id, data):
-    bus.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False,
-                         is_fd=True, bitrate_switch=True))
+    bus.send(
+        can.Message(
+            arbitration_id=arbitration_id,
+            data=data,
+            is_extended_id=False,
+            is_fd=True,
+            bitrate_switch=True,
+        )
+    )
 
 
 @pytest.mark.parametrize("algorithm", ["aes-cmac", "hmac-sha256"])
@@ -71,9 +78,16 @@ def test_replayed_frames_are_rejected():
     s1 = rig.slaves[0]
     s1.step(rig.t)
     applied = s1.applied_group
-    n_for_s1 = sum(1 for m in recorded if m.arbitration_id in (
-        rig.codec.frame_id("SETPOINT", 0), rig.codec.frame_id("COMMIT"),
-        rig.codec.frame_id("HEARTBEAT_MASTER")))
+    n_for_s1 = sum(
+        1
+        for m in recorded
+        if m.arbitration_id
+        in (
+            rig.codec.frame_id("SETPOINT", 0),
+            rig.codec.frame_id("COMMIT"),
+            rig.codec.frame_id("HEARTBEAT_MASTER"),
+        )
+    )
     for m in recorded:  # replay everything, valid MACs and all
         _send(sniffer, m.arbitration_id, bytes(m.data))
     s1.step(rig.t)
