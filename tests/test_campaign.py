@@ -58,6 +58,8 @@ def test_sampled_ranges_and_mismatch():
         assert 0.8 <= m <= 1.2 and 0.9 <= r.scenario.simulation.thrust_gain <= 1.1
         assert r.controller_scenario.platform.mass_kg == pytest.approx(1.5 * m)
         assert r.scenario.platform.mass_kg == 1.5  # the plant keeps the truth
+        # the controller is told the gain's declared bound, never the sampled gain
+        assert r.controller_scenario.controller.gmpc.thrust_gain_max == 1.1
 
 
 @pytest.mark.parametrize(

@@ -22,6 +22,8 @@ default distributions (``initial`` by default):
   from a copy of the scenario whose masses (MP and every sub-UAV) are scaled by
   ``mass_scale`` (0.8..1.2) and inertia tensors by ``inertia_scale`` (0.7..1.3); the
   plant's thrust is ``thrust_gain`` (0.9..1.1) x the command (``simulation.thrust_gain``);
+  the controller is told the gain's upper bound as the actuators' declared tolerance
+  (``controller.gmpc.thrust_gain_max``), never the sampled gain;
 - disturbance: a steady body-horizontal wind force (0..3 N, uniform azimuth), random
   walks (force 0..0.5 N/sqrt(s), torque 0..0.05 N m/sqrt(s)) and gusts (0..0.2 /s,
   peaks 0..5 N and 0..0.3 N m).
@@ -62,6 +64,15 @@ class Distribution:
     kind: str  # "uniform" | "normal" | "choice" | "const"
     args: tuple
     text: str  # as written, for campaign.json and messages
+
+    @property
+    def upper(self) -> float:
+        """The largest value it gives (normal: mu + 3 sigma)."""
+        if self.kind == "uniform":
+            return float(self.args[1])
+        if self.kind == "normal":
+            return float(self.args[0] + 3.0 * self.args[1])
+        return float(max(self.args))
 
     def sample(self, rng: np.random.Generator) -> Any:
         if self.kind == "uniform":
@@ -327,6 +338,10 @@ def build_run(spec: CampaignSpec, index: int, params: dict | None = None) -> Run
     params = sample_params(spec, index) if params is None else params
     data = _thaw(spec.base)
     named = {k: v for k, v in params.items() if k in PARAMETERS}
+    dists = spec.distributions()
+    if "thrust_gain" in dists:  # the actuators' declared tolerance, known to the controller
+        data.setdefault("controller", {}).setdefault("gmpc", {})
+        data["controller"]["gmpc"]["thrust_gain_max"] = max(1.0, dists["thrust_gain"].upper)
     for field, value in params.items():
         if field not in PARAMETERS:
             _set(data, _path_keys(field), value)

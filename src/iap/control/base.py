@@ -52,11 +52,25 @@ class ControlOutput:
     info: dict = field(default_factory=dict)
 
 
+@dataclass(frozen=True)
+class HoverTrim:
+    """The wrench the controller was commanding while the platform held its initial
+    pose before t = 0 (``[initial] settled``): what a controller that had been flying
+    knows at the start. Its estimators and integrators start converged to it."""
+
+    force_world_n: np.ndarray  # (3,) F = R0 F0, world NED
+    torque_body_nm: np.ndarray  # (3,) tau0, body
+
+
 class OuterController(ABC):
     kind: str = ""
 
-    def reset(self) -> None:  # noqa: B027 - optional hook, stateless controllers skip it
-        """Forget internal state (integrators, warm starts) before a new run."""
+    def reset(self, trim: HoverTrim | None = None) -> None:  # noqa: B027 - optional hook
+        """Forget internal state (integrators, warm starts) before a new run.
+
+        ``trim``: the wrench that held the platform before t = 0 (None: a cold start,
+        estimators and integrators at zero). Stateless controllers ignore it.
+        """
 
     @abstractmethod
     def compute(self, state: PlatformState, ref: Reference) -> ControlOutput:

@@ -27,7 +27,7 @@ import math
 import numpy as np
 
 from iap.control.actuator_lag import ActuatorLag
-from iap.control.base import PlatformState
+from iap.control.base import HoverTrim, PlatformState
 from iap.so3 import E3
 
 
@@ -48,13 +48,23 @@ class WrenchEstimator:
         self.tau_obs = observer_time_constant_s
         self.reset()
 
-    def reset(self, hover_force_world: np.ndarray | None = None) -> None:
-        self.F_a = (
-            -self.m * self.g * E3 if hover_force_world is None else np.asarray(hover_force_world)
-        )
-        self.T_a = np.zeros(3)
+    def reset(self, trim: HoverTrim | None = None) -> None:
+        """Start of a run. ``trim`` None: the lag model at the nominal hover and no
+        disturbance estimate. Else the command ``trim`` held the platform at rest, so the
+        lag model sits at it and the estimate is the fixed point of the update below at
+        v' = w' = 0, w = 0: d_F = -m_t g e3 - F_trim, d_T = -tau_trim (mass, thrust-gain
+        and constant-disturbance errors are in it from the start)."""
+        if trim is None:
+            self.F_a, self.T_a = -self.m * self.g * E3, np.zeros(3)
+            self.d_F, self.d_T = np.zeros(3), np.zeros(3)
+        else:
+            self.F_a = np.array(trim.force_world_n, dtype=float)
+            self.T_a = np.array(trim.torque_body_nm, dtype=float)
+            if self.tau_obs is None:
+                self.d_F, self.d_T = np.zeros(3), np.zeros(3)
+            else:
+                self.d_F, self.d_T = -self.m * self.g * E3 - self.F_a, -self.T_a
         self.F_c, self.T_c = self.F_a.copy(), self.T_a.copy()
-        self.d_F, self.d_T = np.zeros(3), np.zeros(3)
         self._last: PlatformState | None = None
 
     def commanded(self, F_world: np.ndarray, tau_body: np.ndarray) -> None:

@@ -23,7 +23,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from iap.control.base import ControlOutput, OuterController, PlatformState, Reference
+from iap.control.base import (
+    ControlOutput,
+    HoverTrim,
+    OuterController,
+    PlatformState,
+    Reference,
+)
 from iap.model.platform import PlatformModel
 from iap.model.wrench_set import WrenchBounds
 from iap.so3 import E3, vee
@@ -44,9 +50,14 @@ class PidController(OuterController):
         self._M_t_inv = np.linalg.inv(self._M_t)
         self.reset()
 
-    def reset(self) -> None:
+    def reset(self, trim: HoverTrim | None = None) -> None:
+        """``trim``: the integrators start where holding the platform at rest left them:
+        F = m_t (-I_p - g e3) = F_trim and M_t (-I_R) = tau_trim."""
         self.integral_position_mps2 = np.zeros(3)  # I_p, world
         self.integral_attitude_radps2 = np.zeros(3)  # I_R, body
+        if trim is not None:
+            self.integral_position_mps2 = -np.asarray(trim.force_world_n) / self._m_t - self._g * E3
+            self.integral_attitude_radps2 = -self._M_t_inv @ np.asarray(trim.torque_body_nm)
         self._t_prev_s: float | None = None
 
     def compute(self, state: PlatformState, ref: Reference) -> ControlOutput:

@@ -140,6 +140,19 @@ class InitialState(_Strict):
     angular_velocity_radps: Annotated[
         Vec3, Field(description="Start angular velocity, body [rad/s]")
     ] = (0.0, 0.0, 0.0)
+    settled: Annotated[
+        bool,
+        Field(
+            description=(
+                "The platform held this pose before t = 0 (as after a stabilised take-off): "
+                "the sub-UAVs apply the wrench that holds it against gravity and the "
+                "constant disturbance with the plant's mass and thrust gain, and the "
+                "controller starts from the command it was sending (estimators and "
+                "integrators converged). false: a cold start, the sub-UAVs at the model's "
+                "hover thrust and the estimators at zero"
+            )
+        ),
+    ] = True
 
 
 class Waypoint(_Strict):
@@ -436,6 +449,16 @@ class GmpcConfig(_Strict):
         Annotated[float, Strict(), Field(ge=0.0, lt=1.0)],
         Field(description="Fraction of F_m,h and F_m,z kept as margin [-]"),
     ] = 0.0
+    thrust_gain_max: Annotated[
+        Annotated[float, Strict(), Field(ge=1.0, le=2.0)],
+        Field(
+            description=(
+                "Largest ratio of applied to commanded thrust the sub-UAVs may have (their "
+                "spec); the MPC plans with U's force and torque bounds divided by it, so "
+                "the applied wrench stays in U [-]"
+            )
+        ),
+    ] = 1.0
     obstacle_margin_m: Annotated[
         NonNegFloat, Field(description="Keep-out distance beyond each obstacle's radius [m]")
     ] = 0.3

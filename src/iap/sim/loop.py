@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from iap.allocation import make_allocator
-from iap.control.base import PlatformState, Reference
+from iap.control.base import HoverTrim, PlatformState, Reference
 from iap.control.registry import make_controller
 from iap.control.sub_uav_attitude import SubUavAttitudeController
 from iap.dynamics.disturbance import DisturbanceModel
@@ -44,7 +44,7 @@ from iap.model.wrench_set import WrenchBounds
 from iap.scenario.schema import Scenario
 from iap.sim.reference import ReferenceTrajectory
 from iap.sim.trajectory_log import CONTROLLER_COLUMNS, TrajectoryLog
-from iap.so3 import matrix_from_rotvec, quat_wxyz_from_matrix
+from iap.so3 import E3, matrix_from_rotvec, quat_wxyz_from_matrix
 
 ALLOCATION_EXACT_TOL = 1e-6  # |u0 - B f| below this counts as the exact wrench
 
@@ -174,23 +174,46 @@ class Simulation:
         """(position, quaternion wxyz) of the MP centre that the reference ``ref`` means."""
         return ref.p_m - ref.R @ self.model.com_in_mp_m, quat_wxyz_from_matrix(ref.R)
 
-    def initial_state(self):
-        """The scenario's [initial] state, sub-UAVs trimmed to the hover wrench.
+    def hover_trim(self) -> HoverTrim:
+        """The command that holds the platform at rest at its initial pose (the plant's
+        truth: its mass, its thrust gain, the constant part of the disturbance).
 
-        Each sub-UAV starts at the attitude and thrust the allocation gives for the
-        hover wrench at the initial attitude (as after a stabilised take-off).
+        Applied wrench + weight + disturbance = 0 (eqs. (1)-(2) at rest, the disturbance
+        acting on the MP in body axes); the command is the applied wrench / thrust_gain.
+        """
+        sc = self.scenario
+        R0 = matrix_from_rotvec(sc.initial.attitude_rotvec_rad)
+        gain = sc.simulation.thrust_gain
+        weight_world = self.model.hover_thrust_total_n * E3
+        force_d_body = np.asarray(sc.disturbance.force_constant_n, dtype=float)
+        torque_d_body = np.asarray(sc.disturbance.torque_constant_nm, dtype=float)
+        return HoverTrim(
+            force_world_n=-(weight_world + R0 @ force_d_body) / gain,
+            torque_body_nm=-torque_d_body / gain,
+        )
+
+    def initial_state(self, trim: HoverTrim | None = None):
+        """The scenario's [initial] state, each sub-UAV at the attitude and thrust the
+        allocation gives for the command ``trim`` (the plant applies it x thrust_gain).
+
+        ``trim`` None: the model's hover wrench at the initial attitude (a cold start).
         """
         ini = self.scenario.initial
         R0 = matrix_from_rotvec(ini.attitude_rotvec_rad)
-        hover_force_body = R0.T @ np.array([0.0, 0.0, -self.model.hover_thrust_total_n])
-        trim = self.allocator.allocate(np.concatenate([hover_force_body, np.zeros(3)]), R0)
+        if trim is None:
+            force_body = R0.T @ np.array([0.0, 0.0, -self.model.hover_thrust_total_n])
+            torque_body, gain = np.zeros(3), 1.0
+        else:
+            force_body = R0.T @ trim.force_world_n
+            torque_body, gain = trim.torque_body_nm, self.scenario.simulation.thrust_gain
+        alloc = self.allocator.allocate(np.concatenate([force_body, torque_body]), R0)
         return self.plant.initial_state(
             ini.position_m,
             R0,
             ini.velocity_mps,
             ini.angular_velocity_radps,
-            sub_attitudes=trim.attitude_cmd,
-            thrust_n=self.plant.saturate_thrust(trim.thrust_n),
+            sub_attitudes=alloc.attitude_cmd,
+            thrust_n=self.plant.saturate_thrust(alloc.thrust_n * gain),
         )
 
     def run(
@@ -207,8 +230,9 @@ class Simulation:
         sc, plant, n = self.scenario, self.plant, self.model.n
         log = TrajectoryLog(n, csv_path)
         counters = RunCounters()
-        self.controller.reset()
-        state = self.initial_state()
+        trim = self.hover_trim() if sc.initial.settled else None
+        self.controller.reset(trim)
+        state = self.initial_state(trim)
         n_steps = int(round(sc.duration_s / self.dt))
         lim = sc.simulation
         thrust_cmd = plant.unpack(state.x)[4].copy()

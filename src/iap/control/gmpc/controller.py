@@ -27,7 +27,13 @@ import time
 import numpy as np
 
 from iap.control.actuator_lag import identify_actuator_lag
-from iap.control.base import ControlOutput, OuterController, PlatformState, Reference
+from iap.control.base import (
+    ControlOutput,
+    HoverTrim,
+    OuterController,
+    PlatformState,
+    Reference,
+)
 from iap.control.disturbance_observer import WrenchEstimator
 from iap.control.geometric import terminal_wrench
 from iap.control.gmpc.acados_solver import (
@@ -387,7 +393,9 @@ class GmpcController(OuterController):
         return time.perf_counter() - t0
 
     # ---- run-time ---------------------------------------------------------------------
-    def reset(self) -> None:
+    def reset(self, trim: HoverTrim | None = None) -> None:
+        """``trim``: the wrench that held the platform before t = 0; the lag states and
+        the disturbance estimate start converged to it (WrenchEstimator.reset)."""
         self._prev = None  # (t, X_rot, U_rot, X_trans, U_trans)
         self._last_ref_key = None
         self._solve_times: list[float] = []
@@ -397,8 +405,8 @@ class GmpcController(OuterController):
         self._first_exact_t: float | None = None
         self._steps = 0
         self._over_budget = 0
-        self._F_prev = -self.m * self.g * E3
-        self.estimator.reset()
+        self.estimator.reset(trim)
+        self._F_prev = self.estimator.F_a.copy()
 
     def _horizon_refs(self, t: float, ref: Reference) -> list[Reference]:
         own = self.reference.at(t)

@@ -11,9 +11,12 @@ bounds that is producible there with the terminal law's own torques
 (:func:`terminal_force_scale`, :func:`producible_force_scale`).
 
 Margins: U's force bounds shrink by the margin the command's lead on the applied
-force needs (:func:`lead_margin_n`); speed_margin_mps and force_margin are extra
-hand-set margins (0 by default). Obstacles grow by obstacle_margin_m plus |w_c| (the
-MPC plans the system's centre of mass; the MP centre is |w_c| from it).
+force needs (:func:`lead_margin_n`); U's force and torque bounds are divided by the
+declared thrust_gain_max (the sub-UAVs may apply up to that much more than commanded:
+their spec; 1 by default, a campaign with ``mismatch`` declares its sampled range);
+speed_margin_mps and force_margin are extra hand-set margins (0 by default).
+Obstacles grow by obstacle_margin_m plus |w_c| (the MPC plans the system's centre of
+mass; the MP centre is |w_c| from it).
 """
 
 from __future__ import annotations
@@ -66,12 +69,14 @@ class PlanLimits:
         grow = cfg.obstacle_margin_m + float(np.linalg.norm(model.com_in_mp_m))
         lead = cfg.force_lead_max_n if cfg.actuator_lag else math.inf
         margin = lead_margin_n(model, lead, lim.force_vertical_max_n)  # 0 without a lead
-        Fh = lim.force_horizontal_max_n * (1 - cfg.force_margin) - margin
-        Fz = lim.force_vertical_max_n * (1 - cfg.force_margin) - margin
+        keep = (1 - cfg.force_margin) / cfg.thrust_gain_max  # applied = gain x command
+        Fh = lim.force_horizontal_max_n * keep - margin
+        Fz = lim.force_vertical_max_n * keep - margin
+        tau_m = lim.torque_norm_max_nm / cfg.thrust_gain_max
         producible, note = None, "" if cfg.producible_set else "producible_set = false"
         if cfg.producible_set:
             mg = model.hover_thrust_total_n
-            tn, tb = ball_polytope(N_TORQUE_FACETS, lim.torque_norm_max_nm)
+            tn, tb = ball_polytope(N_TORQUE_FACETS, tau_m)
             try:
                 producible = compute_producible_set(
                     model, tn, tb, force_box_bound_n(mg, Fh, Fz), cfg.producible_force_facets
@@ -82,7 +87,7 @@ class PlanLimits:
             speed_mps=max(lim.speed_max_mps - cfg.speed_margin_mps, 1e-3),
             force_h_n=Fh,
             force_z_n=Fz,
-            torque_nm=lim.torque_norm_max_nm,
+            torque_nm=tau_m,
             obstacles=tuple((np.array(o.center_m), o.radius_m + grow) for o in scenario.obstacle),
             producible=producible,
             producible_note=note,

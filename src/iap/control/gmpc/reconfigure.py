@@ -100,9 +100,9 @@ def reconfigured_plan(
     t0 = time.perf_counter()
     excluded_t, fixed_t, _ = cache_key(excluded, fixed_thrust_n)
     rest = reduced_model(model, excluded_t, dict(fixed_t), cone_margin_rad)
-    cfg, lim = scenario.controller.gmpc, scenario.limits
+    cfg = scenario.controller.gmpc
     mg = model.hover_thrust_total_n
-    tau = lim.torque_norm_max_nm
+    tau = plan.torque_nm  # the full platform's: U's tau_m / thrust_gain_max
     tn, tb = ball_polytope(N_TORQUE_FACETS, tau)
     hover = np.array([0.0, 0.0, -mg, 0.0, 0.0, 0.0])
     alpha = AlphaSocp(rest, alpha_max=1.0 / TORQUE_SHARE)
