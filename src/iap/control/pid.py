@@ -52,13 +52,18 @@ class PidController(OuterController):
 
     def reset(self, trim: HoverTrim | None = None) -> None:
         """``trim``: the integrators start where holding the platform at rest left them:
-        F = m_t (-I_p - g e3) = F_trim and M_t (-I_R) = tau_trim."""
+        F = m_t (-I_p - g e3) = F_trim and M_t (-I_R) = tau_trim (a loop without
+        integral gain has no integrator: it stays at zero)."""
         self.integral_position_mps2 = np.zeros(3)  # I_p, world
         self.integral_attitude_radps2 = np.zeros(3)  # I_R, body
-        if trim is not None:
-            self.integral_position_mps2 = -np.asarray(trim.force_world_n) / self._m_t - self._g * E3
-            self.integral_attitude_radps2 = -self._M_t_inv @ np.asarray(trim.torque_body_nm)
         self._t_prev_s: float | None = None
+        if trim is None:
+            return
+        if self.gains.position_ki_per_s3 > 0.0:
+            F = np.asarray(trim.force_world_n)
+            self.integral_position_mps2 = -F / self._m_t - self._g * E3
+        if self.gains.attitude_ki_per_s3 > 0.0:
+            self.integral_attitude_radps2 = -self._M_t_inv @ np.asarray(trim.torque_body_nm)
 
     def compute(self, state: PlatformState, ref: Reference) -> ControlOutput:
         g = self.gains
