@@ -14,6 +14,7 @@ import pytest
 
 from iap.control.base import PlatformState
 from iap.control.geometric import attitude_terminal_law
+from iap.control.gmpc.backend import ChannelBackend, SolveStatus, StepStatus
 from iap.control.gmpc.plan import PlanLimits, terminal_sets
 from iap.model.platform import PlatformModel
 from iap.scenario.loader import load_scenario, with_overrides
@@ -276,8 +277,8 @@ def test_failed_solve_uses_the_shifted_previous_solution(monkeypatch):
     c = sim.controller
     real = c.trans.solve
 
-    def flaky():
-        return 4 if c._steps in (30, 31) else real()  # QP failures at two steps mid-run
+    def flaky():  # QP failures at two steps mid-run
+        return SolveStatus.QP_FAILURE if c._steps in (30, 31) else real()
 
     monkeypatch.setattr(c.trans, "solve", flaky)
     res = sim.run()
@@ -325,3 +326,92 @@ def test_real_time_iteration_tracks_the_converged_solution():
     cols = [f"u_cmd_{s}" for s in ("fx_n", "fy_n", "fz_n", "tx_nm", "ty_nm", "tz_nm")]
     diff = max(np.abs(rti[c] - conv.trajectory[c]).max() for c in cols)
     assert diff < 0.05
+
+
+class _FakeChannel:
+    """A ChannelBackend that records what it is given and fails on demand."""
+
+    description, converges, failovers, build_time_s, built_now = "fake", False, 0, 0.0, False
+
+    def __init__(self, ch, horizon, tag, hpipm_mode="SPEED"):
+        self.name, self.N, self.nx, self.nu = f"fake_{hpipm_mode}", horizon, 2, 1
+        self.data, self.status, self.iterate = {}, SolveStatus.OK, None
+
+    def set_cost(self, stage, field, value):
+        self.data["cost", stage, field] = np.array(value)
+
+    def set_constraint(self, stage, field, value):
+        self.data["constraint", stage, field] = np.array(value)
+
+    def set_matrix(self, stage, field, value):
+        self.data["matrix", stage, field] = np.array(value)
+
+    def set_params(self, stage, p):
+        self.data["params", stage] = np.array(p)
+
+    def set_x0(self, x0):
+        self.data["x0"] = np.array(x0)
+
+    def set_iterate(self, X, U):
+        self.iterate = (np.array(X), np.array(U))
+
+    def solve(self):
+        return self.status
+
+    def get_iterate(self):
+        return self.iterate
+
+    def get_u0(self):
+        return self.iterate[1][0]
+
+    def terminal_slack(self):
+        return np.zeros(1)
+
+    def reset_memory(self):
+        self.iterate = None
+
+
+def test_failover_replays_the_step_into_the_robust_twin(monkeypatch):
+    from iap.control.gmpc import acados_solver
+
+    monkeypatch.setattr(acados_solver, "AcadosChannelSolver", _FakeChannel)
+    pair = acados_solver.FailoverChannelSolver(None, 3, "t")
+    assert isinstance(pair, ChannelBackend) and isinstance(pair.fast, ChannelBackend)
+    pair.set_cost(3, "W", np.eye(2))
+    pair.set_constraint(1, "lbu", [-1.0])
+    pair.set_matrix(0, "D", np.ones((1, 1)))
+    pair.set_params(2, np.arange(3.0))
+    pair.set_x0([1.0, 2.0])
+    pair.set_iterate(np.zeros((4, 2)), np.full((3, 1), 0.5))
+    assert pair.solve() is SolveStatus.OK and pair.failovers == 0
+    assert ("cost", 3, "W") in pair.safe.data and len(pair.safe.data) == 1  # cost: both
+    pair.fast.status = SolveStatus.QP_FAILURE
+    assert pair.solve() is SolveStatus.OK and pair.failovers == 1
+    assert pair.safe.data.keys() == pair.fast.data.keys()  # the step replayed
+    assert pair.get_u0() == 0.5 and pair.fast.iterate is not None  # fast continues
+    pair.safe.status = SolveStatus.NAN
+    assert pair.solve() is SolveStatus.NAN and pair.failovers == 2
+
+
+def test_solver_codes_map_to_their_own_meaning():
+    from iap.control.gmpc.acados_solver import acados_status
+    from iap.control.gmpc.ipopt_solver import ipopt_status
+
+    assert [acados_status(c) for c in range(5)] == [
+        SolveStatus.OK,
+        SolveStatus.NAN,
+        SolveStatus.MAX_ITER,
+        SolveStatus.MIN_STEP,
+        SolveStatus.QP_FAILURE,
+    ]
+    assert acados_status(5) is SolveStatus.ERROR  # ACADOS_READY: never a solve's result
+    assert (
+        ipopt_status("Solve_Succeeded").usable and ipopt_status("Solved_To_Acceptable_Level").usable
+    )
+    assert ipopt_status("Maximum_Iterations_Exceeded") is SolveStatus.NOT_CONVERGED
+    assert ipopt_status("Infeasible_Problem_Detected") is SolveStatus.INFEASIBLE
+    assert ipopt_status("Maximum_CpuTime_Exceeded") is SolveStatus.TIMEOUT
+    assert ipopt_status("Something_New") is SolveStatus.ERROR
+    usable = {s for s in SolveStatus if s.usable}
+    assert usable == {SolveStatus.OK, SolveStatus.ACCEPTABLE, SolveStatus.MAX_ITER}
+    assert not StepStatus(SolveStatus.OK, SolveStatus.QP_FAILURE).usable

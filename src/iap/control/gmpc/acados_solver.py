@@ -8,9 +8,11 @@ lock (parallel test workers and Dask workers share the cache), and loaded from t
 afterwards. The hash covers the source of this module and of ``problem.py``, so any
 change to the formulation rebuilds.
 
-The hot path (``set_*``, ``solve``, ``get_*``) calls acados' C interface through
-ctypes functions bound once: the stock Python setters re-bind on every call (~10 us
-each), which would cost more than the solve itself.
+Both solvers implement :class:`~iap.control.gmpc.backend.ChannelBackend`. The hot
+path (``set_*``, ``solve``, ``get_*``) calls acados' C interface through ctypes
+functions bound once: the stock Python setters re-bind on every call (~10 us each),
+which would cost more than the solve itself; only the set-up's ``set_cost`` uses the
+stock setter (it checks the dimensions).
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ import numpy as np
 
 from iap.control.gmpc import problem as problem_module
 from iap.control.gmpc.acados_env import acados_install_dir, acados_template
+from iap.control.gmpc.backend import SolveStatus
 from iap.control.gmpc.problem import ChannelOcp
 
 log = logging.getLogger(__name__)
@@ -37,6 +40,26 @@ log = logging.getLogger(__name__)
 # Lower bounds of the (normalised, one-sided) nonlinear constraints: finite and modest,
 # since huge inactive bounds slow HPIPM's interior point down to its iteration limit.
 H_LOWER = -1e3
+
+# acados' return values (acados/utils/types.h; 6 and 7 exist in newer acados only)
+_STATUS = {
+    0: SolveStatus.OK,  # ACADOS_SUCCESS
+    1: SolveStatus.NAN,  # ACADOS_NAN_DETECTED
+    2: SolveStatus.MAX_ITER,  # ACADOS_MAXITER
+    3: SolveStatus.MIN_STEP,  # ACADOS_MINSTEP
+    4: SolveStatus.QP_FAILURE,  # ACADOS_QP_FAILURE
+    6: SolveStatus.UNBOUNDED,  # ACADOS_UNBOUNDED
+    7: SolveStatus.TIMEOUT,  # ACADOS_TIMEOUT
+}
+
+
+_METHOD = "acados SQP-RTI (Gauss-Newton), HPIPM"
+
+
+def acados_status(code: int) -> SolveStatus:
+    """The status of acados' solve return value ``code`` (ERROR for any other, e.g.
+    ACADOS_READY, 5, which a solve never returns)."""
+    return _STATUS.get(code, SolveStatus.ERROR)
 
 
 def cache_root() -> Path:
@@ -180,9 +203,13 @@ def load_or_build(name: str, make_ocp) -> tuple[object, float, bool]:
 
 
 class AcadosChannelSolver:
-    """A loaded solver for one channel with a fast ctypes hot path."""
+    """A loaded solver for one channel with a fast ctypes hot path (a ChannelBackend)."""
+
+    converges = False
+    failovers = 0
 
     def __init__(self, ch: ChannelOcp, horizon: int, tag: str, hpipm_mode: str = "SPEED"):
+        self.description = f"{_METHOD} ({hpipm_mode.lower()} mode)"
         self.ch, self.N = ch, horizon
         self.nx, self.nu = ch.x.shape[0], ch.u.shape[0]
         self.name = shape_key(ch, horizon, f"{tag}|{hpipm_mode}")
@@ -203,14 +230,11 @@ class AcadosChannelSolver:
         self._out_get.argtypes = [c_void_p, c_void_p, c_void_p, c_int, c_char_p, c_void_p]
         self._con_set = lib.ocp_nlp_constraints_model_set
         self._con_set.argtypes = [c_void_p, c_void_p, c_void_p, c_int, c_char_p, c_void_p]
-        self._cost_set = lib.ocp_nlp_cost_model_set
-        self._cost_set.argtypes = [c_void_p, c_void_p, c_void_p, c_int, c_char_p, c_void_p]
         self._params = getattr(lib, f"{self.name}_acados_update_params")
         self._params.argtypes = [c_void_p, c_int, c_void_p, c_int]
         self._solve = getattr(lib, f"{self.name}_acados_solve")
         self._solve.argtypes = [c_void_p]
         self._solve.restype = c_int
-        self._s = s
         # the hot path's buffers: one row per stage, addresses taken once (a ctypes
         # pointer per call cost more than the copy into the buffer)
         N, npar = self.N, self.ch.p.shape[0]
@@ -223,6 +247,9 @@ class AcadosChannelSolver:
     @staticmethod
     def _ptr(a: np.ndarray):
         return a.ctypes.data_as(c_void_p)
+
+    def set_cost(self, stage: int, field: str, value: np.ndarray) -> None:
+        self._solver.cost_set(stage, field, value)  # set-up only: the stock, checked call
 
     def set_params(self, stage: int, p: np.ndarray) -> None:
         self._P[stage] = p
@@ -253,10 +280,10 @@ class AcadosChannelSolver:
 
     def reset_memory(self) -> None:
         """Forget the iterate and the QP solver's warm start (after a failed solve)."""
-        self._s.reset()
+        self._solver.reset()
 
-    def solve(self) -> int:
-        return int(self._solve(self._capsule))
+    def solve(self) -> SolveStatus:
+        return acados_status(int(self._solve(self._capsule)))
 
     def get_iterate(self) -> tuple[np.ndarray, np.ndarray]:
         out_get, c, d, o = self._out_get, self._config, self._dims, self._out
@@ -296,29 +323,19 @@ def _quiet_fds():
             os.close(fd)
 
 
-class _Both:
-    """The stock-API object of a failover pair: set-up calls go to both solvers."""
-
-    def __init__(self, a, b):
-        self._a, self._b = a, b
-
-    def cost_set(self, *args) -> None:
-        self._a.cost_set(*args)
-        self._b.cost_set(*args)
-
-    def constraints_set(self, *args) -> None:
-        self._a.constraints_set(*args)
-        self._b.constraints_set(*args)
-
-
 class FailoverChannelSolver:
-    """HPIPM in its fast mode, with a twin in its robust mode for the rare QP it fails.
+    """HPIPM in its fast mode, with a twin in its robust mode for the rare QP it fails
+    (a ChannelBackend).
 
-    Hot-path calls go to the fast solver and are remembered; when its QP fails (HPIPM
-    in "SPEED" mode occasionally returns NaN on a badly conditioned step), the same
-    data and initial guess are replayed into the "ROBUST" twin, which solves the step,
-    and the fast solver continues from the twin's solution.
+    Cost data (fixed for the run) goes to both solvers. The other calls go to the fast
+    solver and are remembered; when its QP fails (HPIPM in "SPEED" mode occasionally
+    returns NaN on a badly conditioned step), the same data and initial guess are
+    replayed into the "ROBUST" twin, which solves the step, and the fast solver
+    continues from the twin's solution.
     """
+
+    description = f"{_METHOD} (speed mode, robust on failure)"
+    converges = False
 
     def __init__(self, ch: ChannelOcp, horizon: int, tag: str):
         self.fast = AcadosChannelSolver(ch, horizon, tag, "SPEED")
@@ -327,26 +344,29 @@ class FailoverChannelSolver:
         self.name = self.fast.name
         self.build_time_s = self.fast.build_time_s + self.safe.build_time_s
         self.built_now = self.fast.built_now or self.safe.built_now
-        self._s = _Both(self.fast._s, self.safe._s)
-        self._calls: dict = {}
+        self._calls: dict[tuple, tuple] = {}  # (method, stage, field) -> its arguments
         self._guess = None
         self._active = self.fast
         self.failovers = 0
 
+    def set_cost(self, stage, field, value):
+        self.fast.set_cost(stage, field, value)
+        self.safe.set_cost(stage, field, value)
+
     def set_params(self, stage, p):
-        self._calls[("set_params", stage, "")] = p
+        self._calls[("set_params", stage, "")] = (stage, p)
         self.fast.set_params(stage, p)
 
     def set_x0(self, x0):
-        self._calls[("set_x0", 0, "")] = x0
+        self._calls[("set_x0", 0, "")] = (x0,)
         self.fast.set_x0(x0)
 
     def set_constraint(self, stage, field, value):
-        self._calls[("set_constraint", stage, field)] = np.array(value, dtype=float)
+        self._calls[("set_constraint", stage, field)] = (stage, field, np.array(value, float))
         self.fast.set_constraint(stage, field, value)
 
     def set_matrix(self, stage, field, value):
-        self._calls[("set_matrix", stage, field)] = np.array(value, dtype=float)
+        self._calls[("set_matrix", stage, field)] = (stage, field, np.array(value, float))
         self.fast.set_matrix(stage, field, value)
 
     def set_iterate(self, X, U):
@@ -357,24 +377,18 @@ class FailoverChannelSolver:
         self.fast.reset_memory()
         self.safe.reset_memory()
 
-    def solve(self) -> int:
+    def solve(self) -> SolveStatus:
         self._active = self.fast
         status = self.fast.solve()
-        if status in (0, 2):
+        if status.usable:
             return status
         self.failovers += 1
-        for (method, stage, field), value in self._calls.items():
-            fn = getattr(self.safe, method)
-            if method == "set_params":
-                fn(stage, value)
-            elif method == "set_x0":
-                fn(value)
-            else:
-                fn(stage, field, value)
+        for (method, _, _), args in self._calls.items():
+            getattr(self.safe, method)(*args)
         if self._guess is not None:
             self.safe.set_iterate(*self._guess)
         status = self.safe.solve()
-        if status in (0, 2):
+        if status.usable:
             self._active = self.safe
             self.fast.reset_memory()
             self.fast.set_iterate(*self.safe.get_iterate())

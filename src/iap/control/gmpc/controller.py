@@ -36,11 +36,8 @@ from iap.control.base import (
 )
 from iap.control.disturbance_observer import WrenchEstimator
 from iap.control.geometric import terminal_wrench
-from iap.control.gmpc.acados_solver import (
-    H_LOWER,
-    AcadosChannelSolver,
-    FailoverChannelSolver,
-)
+from iap.control.gmpc.acados_solver import H_LOWER, FailoverChannelSolver
+from iap.control.gmpc.backend import ChannelBackend, SolveStatus, StepStatus
 from iap.control.gmpc.ipopt_solver import IpoptChannelSolver
 from iap.control.gmpc.plan import PlanLimits, terminal_sets
 from iap.control.gmpc.polytope import ball_polytope, disc_polygon
@@ -117,8 +114,8 @@ class GmpcController(OuterController):
         t0 = time.perf_counter()
         solver_cls = FailoverChannelSolver if backend == "acados" else IpoptChannelSolver
         self.backend = backend
-        self.rot = solver_cls(self.rot_ocp, self.N, f"rot|lag{int(self.with_lag)}")
-        self.trans = solver_cls(
+        self.rot: ChannelBackend = solver_cls(self.rot_ocp, self.N, f"rot|lag{int(self.with_lag)}")
+        self.trans: ChannelBackend = solver_cls(
             self.trans_ocp,
             self.N,
             f"trans|{self.frame}|{len(self.plan.obstacles)}|{self.n_w}|lag{int(self.with_lag)}",
@@ -184,64 +181,85 @@ class GmpcController(OuterController):
 
     def _configure(self) -> None:
         """Weights, bounds, polytopes and slack penalties (fixed during a run)."""
-        cfg, lim, N, dt = self.cfg, self.scenario.limits, self.N, self.dt
+        self._configure_rot()
+        self._configure_trans()
+        self._alignment = None  # the polytopes are turned afresh on the next step
+        self._fixed_parameters()
+
+    def _configure_rot(self) -> None:
+        """The rotational channel's weights (Proposition 1), U's torque bound tau_m
+        (N m: box and polytope rows) and the soft tilt bound e3^T R e3 >= cos(tilt_max)."""
+        cfg, N, dt, r = self.cfg, self.N, self.dt, self.rot
         W_r, W_r_e = rotational_weights(cfg.weights, dt, self.terminal_r.weight_scale)
+        ws, wt = cfg.state_slack_weight, cfg.terminal_slack_weight
+        tau = self.plan.torque_nm  # U's tau_m; smaller after a reconfiguration
+        cos_tilt = math.cos(math.radians(self.scenario.limits.tilt_max_deg))
+        tau_normals, tau_bounds = ball_polytope(N_TORQUE_FACETS, tau)
+        self._tau_polytope = (tau_normals, tau_bounds)
+        C_r, D_r, ug_r = self._rot_rows(tau_normals, tau_bounds)
+        for i in range(N):
+            r.set_cost(i, "W", W_r)
+            r.set_constraint(i, "lbu", -tau * np.ones(3))
+            r.set_constraint(i, "ubu", tau * np.ones(3))
+            if self.with_lag:
+                r.set_matrix(i, "C", C_r)
+            r.set_matrix(i, "D", D_r)
+            ug_i = ug_r.copy()
+            if i == 0 and self.with_lag:  # the applied torque at stage 0 is the state's
+                ug_i[N_TORQUE_FACETS : 2 * N_TORQUE_FACETS] = -H_LOWER
+            r.set_constraint(i, "ug", ug_i)
+            r.set_constraint(i, "lg", H_LOWER * np.ones(self.rot_ocp.ng))
+            if i > 0:
+                r.set_constraint(i, "lbx", np.array([cos_tilt]))
+                r.set_constraint(i, "ubx", np.array([2.0]))
+                for f in ("zl", "zu", "Zl", "Zu"):
+                    r.set_cost(i, f, ws * dt * np.ones(1))
+        r.set_cost(N, "W", W_r_e)
+        r.set_constraint(N, "lbx", np.array([cos_tilt]))
+        r.set_constraint(N, "ubx", np.array([2.0]))
+        for f in ("zl", "zu", "Zl", "Zu"):
+            r.set_cost(N, f, np.array([ws, wt]))
+
+    def _configure_trans(self) -> None:
+        """The translational channel's weights (Proposition 2), U's force box (N; in
+        the body frame a loose box, the round bound being in h) and the obstacles' and
+        the terminal set's bounds with their slack penalties."""
+        cfg, N, dt, t = self.cfg, self.N, self.dt, self.trans
         W_t0, W_t, W_t_e = translational_weights(
             cfg.weights, dt, self.terminal_t.weight_scale, cfg.weights.force_rate
         )
         ws, wt = cfg.state_slack_weight, cfg.terminal_slack_weight
-        tau = self.plan.torque_nm  # U's tau_m; smaller after a reconfiguration
         Fh, Fz = self.plan.force_h_n, self.plan.force_z_n
         mg = self.m * self.g
         n_obs = len(self.plan.obstacles)
-        cos_tilt = math.cos(math.radians(lim.tilt_max_deg))
-        r, t = self.rot._s, self.trans._s
-        tau_normals, tau_bounds = ball_polytope(N_TORQUE_FACETS, tau)
-        self._tau_polytope = (tau_normals, tau_bounds)
-        C_r, D_r, ug_r = self._rot_rows(tau_normals, tau_bounds)
         if self.frame == "world":
             lbu_t, ubu_t = np.array([-Fh, -Fh, -mg - Fz]), np.array([Fh, Fh, -mg + Fz])
         else:
             big = Fh + Fz + mg
             lbu_t, ubu_t = -big * np.ones(3), big * np.ones(3)
         n_h_force = 2 if self.frame == "body" else 0
+        n_h = self.trans_ocp.h.shape[0]
         for i in range(N):
-            r.cost_set(i, "W", W_r)
-            t.cost_set(i, "W", W_t0 if i == 0 else W_t)
-            r.constraints_set(i, "lbu", -tau * np.ones(3))
-            r.constraints_set(i, "ubu", tau * np.ones(3))
-            if self.with_lag:
-                self.rot.set_matrix(i, "C", C_r)
-            self.rot.set_matrix(i, "D", D_r)
-            ug_i = ug_r.copy()
-            if i == 0 and self.with_lag:  # the applied torque at stage 0 is the state's
-                ug_i[N_TORQUE_FACETS : 2 * N_TORQUE_FACETS] = -H_LOWER
-            self.rot.set_constraint(i, "ug", ug_i)
-            self.rot.set_constraint(i, "lg", H_LOWER * np.ones(self.rot_ocp.ng))
-            t.constraints_set(i, "lbu", lbu_t)
-            t.constraints_set(i, "ubu", ubu_t)
-            n_h = self.trans_ocp.h.shape[0]
+            t.set_cost(i, "W", W_t0 if i == 0 else W_t)
+            t.set_constraint(i, "lbu", lbu_t)
+            t.set_constraint(i, "ubu", ubu_t)
             if n_h:
-                t.constraints_set(i, "uh", np.concatenate([np.ones(n_h_force), np.zeros(n_obs)]))
-                t.constraints_set(i, "lh", H_LOWER * np.ones(n_h))
+                t.set_constraint(i, "uh", np.concatenate([np.ones(n_h_force), np.zeros(n_obs)]))
+                t.set_constraint(i, "lh", H_LOWER * np.ones(n_h))
             for f in ("zl", "zu", "Zl", "Zu"):
-                t.cost_set(i, f, ws * dt * np.ones(self.trans_ocp.ng_soft + n_obs))
-            if i > 0:
-                r.constraints_set(i, "lbx", np.array([cos_tilt]))
-                r.constraints_set(i, "ubx", np.array([2.0]))
-                for f in ("zl", "zu", "Zl", "Zu"):
-                    r.cost_set(i, f, ws * dt * np.ones(1))
-        r.cost_set(N, "W", W_r_e)
-        t.cost_set(N, "W", W_t_e)
-        r.constraints_set(N, "lbx", np.array([cos_tilt]))
-        r.constraints_set(N, "ubx", np.array([2.0]))
-        t.constraints_set(N, "uh", np.concatenate([[1.0], np.zeros(n_obs)]))
+                t.set_cost(i, f, ws * dt * np.ones(self.trans_ocp.ng_soft + n_obs))
+        t.set_cost(N, "W", W_t_e)
+        t.set_constraint(N, "uh", np.concatenate([[1.0], np.zeros(n_obs)]))
         for f in ("zl", "zu", "Zl", "Zu"):
-            r.cost_set(N, f, np.array([ws, wt]))
-            t.cost_set(
+            t.set_cost(
                 N, f, np.concatenate([ws * np.ones(N_SPEED_FACETS), [wt], ws * np.ones(n_obs)])
             )
-        self._alignment = None
+
+    def _fixed_parameters(self) -> None:
+        """The parameters fixed during a run (masses, step, gains, terminal levels,
+        obstacles), packed once into each channel's template."""
+        cfg, dt = self.cfg, self.dt
+        Fh, Fz = self.plan.force_h_n, self.plan.force_z_n
         self._fixed_rot = dict(
             M=self.M,
             M_inv=np.linalg.inv(self.M),
@@ -405,6 +423,7 @@ class GmpcController(OuterController):
         self._first_exact_t: float | None = None
         self._steps = 0
         self._over_budget = 0
+        self.last_status: StepStatus | None = None  # the last step's two solves
         self.estimator.reset(trim)
         self._F_prev = self.estimator.F_a.copy()
 
@@ -477,22 +496,59 @@ class GmpcController(OuterController):
         )
 
     def compute(self, state: PlatformState, ref: Reference) -> ControlOutput:
+        """One outer step: steps 1-4 of the module's docstring."""
         t = state.t_s
         self.estimator.update(state)
-        x_rot = np.concatenate([state.R.ravel(), state.w_radps])
-        if self.with_lag:
-            x_rot = np.concatenate([x_rot, self._applied_torque_state()])
-        x_trans = np.concatenate([state.p_m, state.v_mps])
-        if self.with_lag:
-            x_trans = np.concatenate([x_trans, self.estimator.F_a])
+        x_rot, x_trans = self._measured_states(state)
         refs = self._horizon_refs(t, ref)
         first = self._prev is None
-        if first:
-            guess = self._initial_guess(x_rot, x_trans)
-        else:
-            s = (t - self._prev[0]) / self.dt
-            guess = tuple(_interp_rows(A, s) for A in self._prev[1:])
+        guess = self._initial_guess(x_rot, x_trans) if first else self._shifted_guess(t)
         t0 = time.perf_counter()
+        self._load_step(guess, x_rot, x_trans, refs, state.p_m)
+        status, X_r, U_r = self._solve_channels(state.R, refs, first)
+        tau, F_world = self.rot.get_u0(), self.trans.get_u0()
+        elapsed = time.perf_counter() - t0
+        self._solve_times.append(elapsed)
+        self._steps += 1
+        self.last_status = status
+        reason = self._failure_reason(status, tau, F_world, elapsed, first)
+        if reason is None:
+            X_t, U_t = self.trans.get_iterate()
+            self._prev = (t, X_r, U_r, X_t, U_t)
+            u, fallback = np.concatenate([state.R.T @ F_world, tau]), FALLBACK_NONE
+        else:
+            self._failures[reason] += 1
+            u, fallback = self._fallback(state, ref, t)
+            self._fallbacks[fallback] += 1
+        u_out = self._apply(u, state.R)
+        exact, slack = self._terminal_held(fallback, t)
+        info = {
+            "solve_time_ms": elapsed * 1e3,
+            "terminal_exact": exact,
+            "terminal_slack": slack,
+            "fallback": fallback,
+            **_estimate_columns(self.estimator),
+        }
+        return ControlOutput(u_out, u, info)
+
+    def _measured_states(self, state: PlatformState) -> tuple[np.ndarray, np.ndarray]:
+        """The channels' initial states: (R row-major, w rad/s[, tau_a N m]) and
+        (p m, v m/s[, F_a N]); the lag states are the estimator's (updated first)."""
+        x_rot = np.concatenate([state.R.ravel(), state.w_radps])
+        x_trans = np.concatenate([state.p_m, state.v_mps])
+        if self.with_lag:
+            x_rot = np.concatenate([x_rot, self._applied_torque_state()])
+            x_trans = np.concatenate([x_trans, self.estimator.F_a])
+        return x_rot, x_trans
+
+    def _shifted_guess(self, t: float) -> tuple[np.ndarray, ...]:
+        """The previous solution shifted by the time since it was computed (step 2)."""
+        s = (t - self._prev[0]) / self.dt
+        return tuple(_interp_rows(A, s) for A in self._prev[1:])
+
+    def _load_step(self, guess, x_rot, x_trans, refs: list[Reference], p_m) -> None:
+        """This step's data: the warm start, the measured states, the parameters that
+        changed, the polytopes turned toward the horizon's last reference."""
         self.rot.set_iterate(guess[0], guess[1])
         self.trans.set_iterate(guess[2], guess[3])
         self.rot.set_x0(x_rot)
@@ -506,47 +562,64 @@ class GmpcController(OuterController):
                 self.trans.set_params(0, self._trans_params(refs[0]))
             else:
                 self._set_trans_params(refs)
-        self._align_polytopes(refs[-1].p_m - state.p_m)
+        self._align_polytopes(refs[-1].p_m - p_m)
+
+    def _solve_channels(self, R: np.ndarray, refs: list[Reference], first: bool):
+        """Step 3: the rotational channel, then the translational one with the attitude
+        just planned where it needs it. Returns (StepStatus, X_rot, U_rot)."""
         iters = self.cfg.first_step_sqp_iterations if first else self.cfg.iterations_per_step
-        if self.backend == "ipopt":
-            iters = 1  # each solve is converged
         status_r = self._iterate(self.rot, iters)
         X_r, U_r = self.rot.get_iterate()  # read once: the plan below and the warm start
         if self.frame == "body" or self.n_w:  # force bounds need the attitude just planned
             X_rot_plan = X_r.copy()
-            X_rot_plan[0, 0:9] = state.R.ravel()  # stage 0: the measured attitude
+            X_rot_plan[0, 0:9] = R.ravel()  # stage 0: the measured attitude
             if self.frame == "body":
                 self._set_trans_params(refs, X_rot_plan)
             if self.n_w:
                 self._set_producible_rows(X_rot_plan)
         status_t = self._iterate(self.trans, iters)
-        tau = self.rot.get_u0()
-        F_world = self.trans.get_u0()
-        elapsed = time.perf_counter() - t0
-        self._solve_times.append(elapsed)
-        self._steps += 1
+        return StepStatus(rot=status_r, trans=status_t), X_r, U_r
 
-        fallback, reason = FALLBACK_NONE, None
-        if status_r not in (0, 2) or status_t not in (0, 2):
-            reason = "status"
-        elif not (np.all(np.isfinite(tau)) and np.all(np.isfinite(F_world))):
-            reason = "nan"
-        elif elapsed > self.budget_s and not first:
+    def _iterate(self, solver: ChannelBackend, iters: int) -> SolveStatus:
+        """``iters`` solves, stopped early once u0 moves by under 1e-8 or a solve is not
+        usable (one solve of a backend that converges); the last status."""
+        if iters == 1 or solver.converges:  # the real-time step: one SQP-RTI iteration
+            return solver.solve()
+        status = SolveStatus.OK
+        u_prev = solver.get_u0()
+        for _ in range(iters):
+            status = solver.solve()
+            if not status.usable:
+                return status
+            u = solver.get_u0()
+            if np.max(np.abs(u - u_prev)) < 1e-8:
+                break
+            u_prev = u
+        return status
+
+    def _failure_reason(self, status: StepStatus, tau, F_world, elapsed_s, first) -> str | None:
+        """Why this step's solution is not used ("status", "nan", "timeout"), or None.
+        A solve over its time budget is counted; it fails only when enforced."""
+        if not status.usable:
+            return "status"
+        if not (np.all(np.isfinite(tau)) and np.all(np.isfinite(F_world))):
+            return "nan"
+        if elapsed_s > self.budget_s and not first:
             self._over_budget += 1
             if self.cfg.enforce_time_budget:
-                reason = "timeout"
-        if reason is None:
-            X_t, U_t = self.trans.get_iterate()
-            self._prev = (t, X_r, U_r, X_t, U_t)
-            u = np.concatenate([state.R.T @ F_world, tau])
-        else:
-            self._failures[reason] += 1
-            u, fallback = self._fallback(state, ref, t)
-        u_out = self.bounds.project(u, state.R)
-        self._F_prev = state.R @ u_out[0:3]
+                return "timeout"
+        return None
+
+    def _apply(self, u: np.ndarray, R: np.ndarray) -> np.ndarray:
+        """u = (F0 N, tau0 N m), body, projected into U: the output, remembered as the
+        applied command (F_prev of the force-rate cost, the estimator's input)."""
+        u_out = self.bounds.project(u, R)
+        self._F_prev = R @ u_out[0:3]
         self.estimator.commanded(self._F_prev, u_out[3:])
-        if fallback != FALLBACK_NONE:
-            self._fallbacks[fallback] += 1
+        return u_out
+
+    def _terminal_held(self, fallback: int, t: float) -> tuple[bool, float]:
+        """(terminal constraints held exactly, the larger terminal-set slack), counted."""
         slack = max(
             float(self.rot.terminal_slack()[len(self.rot_ocp.bx_idx)]),
             float(self.trans.terminal_slack()[self.trans_ocp.ng_e]),
@@ -556,29 +629,7 @@ class GmpcController(OuterController):
             self._terminal_exact_steps += 1
             if self._first_exact_t is None:
                 self._first_exact_t = t
-        info = {
-            "solve_time_ms": elapsed * 1e3,
-            "terminal_exact": exact,
-            "terminal_slack": slack,
-            "fallback": fallback,
-            **_estimate_columns(self.estimator),
-        }
-        return ControlOutput(u_out, u, info)
-
-    def _iterate(self, solver: AcadosChannelSolver, iters: int) -> int:
-        if iters == 1:  # the real-time step: one SQP-RTI iteration
-            return solver.solve()
-        status = 0
-        u_prev = solver.get_u0()
-        for _ in range(iters):
-            status = solver.solve()
-            if status not in (0, 2):
-                return status
-            u = solver.get_u0()
-            if iters > 1 and np.max(np.abs(u - u_prev)) < 1e-8:
-                break
-            u_prev = u
-        return status
+        return exact, slack
 
     def _fallback(self, state: PlatformState, ref: Reference, t: float):
         """The shifted previous solution while it lasts, else the terminal laws."""
@@ -605,19 +656,19 @@ class GmpcController(OuterController):
             self.trans.set_iterate(X_t, U_t)
 
     def stats(self) -> dict:
-        solver = (
-            "acados SQP-RTI (Gauss-Newton), HPIPM (speed mode, robust on failure)"
-            if self.backend == "acados"
-            else "IPOPT to convergence (reference)"
-        )
         out = solve_time_stats(
-            solver, self._solve_times, dict(self._failures), self.N, self.dt, self.setup_time_s
+            self.rot.description,
+            self._solve_times,
+            dict(self._failures),
+            self.N,
+            self.dt,
+            self.setup_time_s,
         )
         return out | {
             "time_budget_ms": self.budget_s * 1e3,
             "time_budget_enforced": self.cfg.enforce_time_budget,
             "solves_over_time_budget": self._over_budget,  # wall-clock: varies run to run
-            "qp_failovers": getattr(self.rot, "failovers", 0) + getattr(self.trans, "failovers", 0),
+            "qp_failovers": self.rot.failovers + self.trans.failovers,
             "fallback_shifted_steps": self._fallbacks[FALLBACK_SHIFTED],
             "fallback_terminal_law_steps": self._fallbacks[FALLBACK_TERMINAL_LAW],
             "terminal_exact_steps": self._terminal_exact_steps,

@@ -1,6 +1,6 @@
 """The same channel OCP solved to convergence by IPOPT (CasADi): the reference solution.
 
-A drop-in for :class:`~iap.control.gmpc.acados_solver.AcadosChannelSolver`: it takes
+A :class:`~iap.control.gmpc.backend.ChannelBackend` like the acados solver: it takes
 the same calls (parameters, weights, bounds, polytopes, slack penalties per stage,
 the initial state, an initial guess), records the numbers, and solves the NLP that
 acados would see -- multiple shooting on exactly the expressions of
@@ -15,25 +15,39 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from iap.control.gmpc.backend import SolveStatus
 from iap.control.gmpc.problem import ChannelOcp
 
 _INF = 1e3  # matches the inactive bounds the controller sets
 
+# IPOPT's return_status (as CasADi reports it); any other is an ERROR
+_STATUS = {
+    "Solve_Succeeded": SolveStatus.OK,
+    "Solved_To_Acceptable_Level": SolveStatus.ACCEPTABLE,
+    "Maximum_Iterations_Exceeded": SolveStatus.NOT_CONVERGED,
+    "Restoration_Failed": SolveStatus.NOT_CONVERGED,
+    "Feasible_Point_Found": SolveStatus.NOT_CONVERGED,
+    "Search_Direction_Becomes_Too_Small": SolveStatus.MIN_STEP,
+    "Infeasible_Problem_Detected": SolveStatus.INFEASIBLE,
+    "Diverging_Iterates": SolveStatus.UNBOUNDED,
+    "Invalid_Number_Detected": SolveStatus.NAN,
+    "Maximum_CpuTime_Exceeded": SolveStatus.TIMEOUT,
+    "Maximum_WallTime_Exceeded": SolveStatus.TIMEOUT,
+}
 
-class _Recorder:
-    """Stands in for acados' Python solver object: ``cost_set``/``constraints_set``."""
 
-    def __init__(self, owner: IpoptChannelSolver):
-        self._o = owner
-
-    def cost_set(self, stage: int, field: str, value) -> None:
-        self._o.set_constraint(stage, field, value)
-
-    def constraints_set(self, stage: int, field: str, value) -> None:
-        self._o.set_constraint(stage, field, value)
+def ipopt_status(return_status: str) -> SolveStatus:
+    """The status of IPOPT's ``return_status``."""
+    return _STATUS.get(return_status, SolveStatus.ERROR)
 
 
 class IpoptChannelSolver:
+    """One channel's NLP by IPOPT, to ``tol`` (a ChannelBackend)."""
+
+    description = "IPOPT to convergence (reference)"
+    converges = True
+    failovers = 0
+
     def __init__(self, ch: ChannelOcp, horizon: int, tag: str = "", tol: float = 1e-9):
         self.ch, self.N = ch, horizon
         self.nx, self.nu = ch.x.shape[0], ch.u.shape[0]
@@ -46,10 +60,9 @@ class IpoptChannelSolver:
         self._X = np.zeros((horizon + 1, self.nx))
         self._U = np.zeros((horizon, self.nu))
         self._su_e = np.zeros(len(ch.bx_idx) + ch.ng_e + len(ch.h_e_soft))
-        self._s = _Recorder(self)
         self._solver = None
 
-    # ---- the AcadosChannelSolver calls ----------------------------------------------
+    # ---- the ChannelBackend calls ---------------------------------------------------
     def set_params(self, stage: int, p) -> None:
         self._params[stage] = np.array(p, dtype=float)  # an NLP parameter: no rebuild
 
@@ -60,7 +73,7 @@ class IpoptChannelSolver:
         self._data[stage][field] = np.array(value, dtype=float)
         self._solver = None  # baked into the NLP: rebuild on the next solve
 
-    set_matrix = set_constraint
+    set_matrix = set_cost = set_constraint  # every one is NLP data
 
     def set_iterate(self, X, U) -> None:
         self._X, self._U = np.array(X, dtype=float), np.array(U, dtype=float)
@@ -180,8 +193,8 @@ class IpoptChannelSolver:
         lbw[(N + 1) * nx + N * nu :] = 0.0
         return solver, lbg_v, ubg_v, lbw, S.shape[0]
 
-    def solve(self) -> int:
-        """Solve the NLP with the data set so far; 0 on success, else 4."""
+    def solve(self) -> SolveStatus:
+        """Solve the NLP with the data set so far, from the iterate set."""
         if self._solver is None:
             self._solver = self._build()
         solver, lbg, ubg, lbw, ns = self._solver
@@ -195,6 +208,4 @@ class IpoptChannelSolver:
         slack = wopt[(N + 1) * nx + N * nu :]
         if self._terminal_slack_idx:
             self._su_e[: len(self._terminal_slack_idx)] = slack[self._terminal_slack_idx]
-        st = solver.stats()
-        ok = st["return_status"] in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
-        return 0 if ok else 4
+        return ipopt_status(solver.stats()["return_status"])

@@ -1,0 +1,124 @@
+"""The contract between the gmpc controller and a channel solver (acados or IPOPT).
+
+The controller solves two channel OCPs per step (the rotational and the translational
+one, :mod:`iap.control.gmpc.problem`), each by a :class:`ChannelBackend`. It talks to
+them through these methods only:
+:class:`~iap.control.gmpc.acados_solver.FailoverChannelSolver` (real time) and
+:class:`~iap.control.gmpc.ipopt_solver.IpoptChannelSolver` (the converged reference)
+implement them, and a test's fake needs nothing else.
+
+Shapes follow the channel's :class:`~iap.control.gmpc.problem.ChannelOcp`: N stages
+(0..N-1 with an input, N terminal), ``nx`` states, ``nu`` inputs, ``np`` parameters.
+Units are the OCP's: SI throughout (N, N m, m/s, rad/s; rotation entries and
+normalised constraints are unitless). Every number set stays in the solver until it is
+set again; :meth:`ChannelBackend.reset_memory` forgets only the iterate and the warm
+start.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+
+class SolveStatus(enum.Enum):
+    """What one :meth:`ChannelBackend.solve` returned, whichever solver ran.
+
+    Each backend maps its own codes explicitly (acados' integer return value,
+    IPOPT's ``return_status``); :attr:`usable` says whether the controller may apply
+    the iterate.
+    """
+
+    OK = "ok"  # acados ACADOS_SUCCESS (0); IPOPT Solve_Succeeded
+    ACCEPTABLE = "acceptable"  # IPOPT Solved_To_Acceptable_Level
+    # acados ACADOS_MAXITER (2): the SQP iteration budget spent; the real-time iteration
+    # stops there by design, so the iterate is used
+    MAX_ITER = "max_iter"
+    # IPOPT Maximum_Iterations_Exceeded, Restoration_Failed, ...: a solver meant to
+    # converge did not (not a solution)
+    NOT_CONVERGED = "not_converged"
+    NAN = "nan"  # acados ACADOS_NAN_DETECTED (1); IPOPT Invalid_Number_Detected
+    MIN_STEP = "min_step"  # acados ACADOS_MINSTEP (3); IPOPT Search_Direction_Becomes_Too_Small
+    QP_FAILURE = "qp_failure"  # acados ACADOS_QP_FAILURE (4): the QP solver (HPIPM) failed
+    INFEASIBLE = "infeasible"  # IPOPT Infeasible_Problem_Detected
+    UNBOUNDED = "unbounded"  # acados ACADOS_UNBOUNDED (6, newer acados); IPOPT Diverging_Iterates
+    TIMEOUT = "timeout"  # acados ACADOS_TIMEOUT (7, newer acados); IPOPT Maximum_*Time_Exceeded
+    ERROR = "error"  # any other code: a solver error
+
+    @property
+    def usable(self) -> bool:
+        """The solver's iterate may be applied (else the controller falls back)."""
+        return self in _USABLE
+
+
+_USABLE = frozenset({SolveStatus.OK, SolveStatus.ACCEPTABLE, SolveStatus.MAX_ITER})
+
+
+@dataclass(frozen=True)
+class StepStatus:
+    """The statuses of one outer step's two solves (the last of each channel's
+    iterations)."""
+
+    rot: SolveStatus
+    trans: SolveStatus
+
+    @property
+    def usable(self) -> bool:
+        return self.rot.usable and self.trans.usable
+
+
+@runtime_checkable
+class ChannelBackend(Protocol):
+    """One channel's OCP, solved on demand from the numbers set so far."""
+
+    name: str  # the solver's name (acados: its cache key)
+    N: int  # horizon, stages
+    nx: int
+    nu: int
+    description: str  # the method, for summary.json's ``solver``
+    converges: bool  # each solve() runs to convergence: one call per step suffices
+    build_time_s: float  # code generation and compilation, s (as recorded when built)
+    built_now: bool  # built by this process (not loaded from the cache)
+    failovers: int  # solves a backup solver took over (so far)
+
+    def set_cost(self, stage: int, field: str, value: np.ndarray) -> None:
+        """Cost data, fixed during a run: "W" the residual weight (ny, ny) (stage N:
+        (ny_e, ny_e)); "zl", "zu" (L1) and "Zl", "Zu" (L2) the penalties (ns,) of the
+        soft constraints' lower and upper slacks."""
+
+    def set_constraint(self, stage: int, field: str, value: np.ndarray) -> None:
+        """A bound vector: "lbu"/"ubu" (nu,), "lbx"/"ubx" (the bounded states'),
+        "lg"/"ug" of C x + D u (ng,), "lh"/"uh" of the nonlinear h (nh,)."""
+
+    def set_matrix(self, stage: int, field: str, value: np.ndarray) -> None:
+        """A constraint matrix of lg <= C x + D u <= ug: "C" (ng, nx), "D" (ng, nu)."""
+
+    def set_params(self, stage: int, p: np.ndarray) -> None:
+        """Stage ``stage``'s parameters (np,), packed by the channel's ParamLayout."""
+
+    def set_x0(self, x0: np.ndarray) -> None:
+        """The measured initial state (nx,): stage 0's state is fixed to it."""
+
+    def set_iterate(self, X: np.ndarray, U: np.ndarray) -> None:
+        """Initial guess: X (N+1, nx), U (N, nu)."""
+
+    def solve(self) -> SolveStatus:
+        """One solve from the current data and iterate (acados: one SQP-RTI iteration;
+        IPOPT: to convergence)."""
+
+    def get_iterate(self) -> tuple[np.ndarray, np.ndarray]:
+        """The current iterate (X (N+1, nx), U (N, nu)), copies."""
+
+    def get_u0(self) -> np.ndarray:
+        """The first input (nu,): tau0 (N m, body) or F (N)."""
+
+    def terminal_slack(self) -> np.ndarray:
+        """Upper slacks of the terminal soft constraints (0 where they hold exactly),
+        ordered: state bounds, linear, nonlinear."""
+
+    def reset_memory(self) -> None:
+        """Forget the iterate and the warm start (after a failed solve); the data set
+        stays."""
