@@ -145,6 +145,7 @@ class BusLink:
             model, self.allocator, None, cfg.descent_speed_mps
         )
         self.t_s = 0.0
+        self._thrust_cmd_n = self._R_cmd = None  # the allocation's latest (command())
 
     @property
     def descent(self) -> dict | None:
@@ -209,7 +210,18 @@ class BusLink:
             self.medium.inject_tx_errors(name, f.bus_off_at_s, f.bus_off_at_s + f.bus_off_fault_s)
         self._next_group_s = t_s
 
-    # ---- the loop's interface -------------------------------------------------------------
+    # ---- the loop's interface (iap.sim.link.SetpointLink) -----------------------------------
+    def command(self, t_s: float, thrust_n, R_cmd) -> None:
+        """The allocation's latest setpoints (thrust (n,) N, R (n, 3, 3)): what the master
+        sends when a setpoint group is next due."""
+        self._thrust_cmd_n, self._R_cmd = thrust_n, R_cmd
+
+    def deliver(self, t_s: float, plant, state):
+        """:meth:`step` with the latest setpoints and the telemetry of ``state``
+        (:meth:`measure`): what each sub-UAV applies, (thrust (n,) N, R (n, 3, 3))."""
+        meas = self.measure(plant, state, self._thrust_cmd_n)
+        return self.step(t_s, self._thrust_cmd_n, self._R_cmd, meas)
+
     @staticmethod
     def measure(plant, state, thrust_cmd_n) -> list[Measurement]:
         """Each sub-UAV's telemetry from the plant state."""
