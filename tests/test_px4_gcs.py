@@ -13,6 +13,7 @@ from iap.px4.gcs import INT16_INVALID, GcsTargetSource, StickMap
 from iap.px4.gcs_send import GcsSender
 from iap.px4.mavlink import mavlink2
 from iap.scenario.loader import load_scenario, with_overrides
+from iap.sim.link import MirroredLink
 from iap.sim.loop import Simulation
 from iap.so3 import attitude_error_angle_rad, exp_so3, matrix_from_quat_wxyz, tilt_rad
 
@@ -221,7 +222,7 @@ def test_position_target_sent_mid_run_moves_the_closed_loop_there():
             wait_readable(src)
             sent.append(t)
 
-    res = sim.run(on_setpoints=on_setpoints, target_source=src)
+    res = sim.run(link=MirroredLink(sim.link, on_setpoints), target=src)
     gcs.close()
     src.close()
     assert res.counters.error is None and res.counters.diverged_reason is None
@@ -249,7 +250,7 @@ def test_sticks_drive_the_closed_loop_by_the_integrated_target():
             gcs.send_manual_control(x=0, y=0, z=500, r=0)
             wait_readable(src)
 
-    res = sim.run(on_setpoints=on_setpoints, target_source=src)
+    res = sim.run(link=MirroredLink(sim.link, on_setpoints), target=src)
     gcs.close()
     src.close()
     hist = np.array(src.history)

@@ -281,7 +281,8 @@ class Px4Bridge:
         self.poll(now)
 
     def on_setpoints(self, t_s: float, R_cmd: np.ndarray, thrust_n: np.ndarray) -> None:
-        """Hook for :meth:`iap.sim.loop.Simulation.run`: mirror each outer step."""
+        """A :data:`iap.sim.link.SetpointMirror`: mirror each outer step's setpoints
+        (``MirroredLink(sim.link, bridge.on_setpoints)``)."""
         self.send(R_cmd, thrust_n)
 
     def poll(self, now_s: float | None = None) -> None:

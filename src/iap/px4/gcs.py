@@ -169,7 +169,8 @@ class StickMap:
 
 
 class GcsTargetSource:
-    """A target source for :meth:`iap.sim.loop.Simulation.run` fed by a MAVLink GCS."""
+    """A :class:`iap.sim.target_override.TargetOverride` fed by a MAVLink GCS (the
+    ``target`` of :meth:`iap.sim.loop.Simulation.run`)."""
 
     def __init__(
         self,
@@ -232,7 +233,7 @@ class GcsTargetSource:
         """True once a ground-station target has replaced the scenario's."""
         return self.p_mp_m is not None
 
-    # ---- the hook the simulation loop calls ------------------------------------------
+    # ---- the TargetOverride the simulation loop calls -------------------------------------
     def reference(self, t_s: float, ref: Reference) -> Reference:
         """The reference for this outer step: the GCS target once one came, else ``ref``."""
         now = time.monotonic()

@@ -31,6 +31,7 @@ from iap.px4.gcs import GcsTargetSource
 from iap.px4.mavlink import Px4Error, Signing, check_url
 from iap.px4.thrust_map import ThrustMap
 from iap.scenario.schema import Scenario
+from iap.sim.link import MirroredLink
 from iap.sim.loop import Simulation
 from iap.so3 import attitude_error_angle_rad, matrix_from_quat_wxyz
 
@@ -120,6 +121,7 @@ def run_bridge(
         heard_all = bridge.wait_for_heartbeats(wait_heartbeat_s) if wait_heartbeat_s > 0 else None
 
         def on_setpoints(t: float, R_cmd: np.ndarray, thrust_n: np.ndarray) -> None:
+            """Every outer step's setpoints, paced, to the PX4s (iap.sim.link.SetpointMirror)."""
             if pacer is not None:
                 pacer.wait(t)
             bridge.send(R_cmd, thrust_n)
@@ -130,8 +132,8 @@ def run_bridge(
         result = sim.run(
             csv_path=None if out_dir is None else out_dir / "trajectory.csv",
             progress=progress,
-            on_setpoints=on_setpoints,
-            target_source=gcs,
+            link=MirroredLink(sim.link, on_setpoints),  # the allocation's setpoints to the PX4s too
+            target=gcs,
         )
         deadline = time.monotonic() + linger_s
         while time.monotonic() < deadline:

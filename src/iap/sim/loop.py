@@ -42,8 +42,11 @@ from iap.model.active_set import planning_model
 from iap.model.platform import PlatformModel
 from iap.model.wrench_set import WrenchBounds
 from iap.scenario.schema import Scenario
+from iap.sim.columns import StepFacts, row
+from iap.sim.link import SetpointLink, link_from_scenario
 from iap.sim.reference import ReferenceTrajectory
-from iap.sim.trajectory_log import CONTROLLER_COLUMNS, TrajectoryLog
+from iap.sim.target_override import TargetOverride
+from iap.sim.trajectory_log import TrajectoryLog
 from iap.so3 import E3, matrix_from_rotvec, quat_wxyz_from_matrix
 
 ALLOCATION_EXACT_TOL = 1e-6  # |u0 - B f| below this counts as the exact wrench
@@ -75,6 +78,21 @@ class SimResult:
     controller_stats: dict | None = None
     bus: dict | None = None  # Swarmlink statistics with a [bus] table (iap.bus.link)
     faults: dict | None = None  # motor faults: records, detector, descent (iap.faults)
+
+
+@dataclass
+class _Run:
+    """One run's moving parts, handed from step to step."""
+
+    state: object  # the plant's state (FullPlant)
+    log: TrajectoryLog
+    counters: RunCounters
+    link: SetpointLink
+    target: TargetOverride | None
+    progress: Callable[[float], None] | None
+    n_steps: int  # physics steps in duration_s
+    sub_torque: np.ndarray  # (n, 3) the sub-UAVs' attitude torques, held over an inner period
+    disturbance: np.ndarray  # (6,) disturbance over the last chunk, MP body (N, N m)
 
 
 def steps_per_period(rate_hz: float, dt_s: float, field_name: str) -> int:
@@ -151,18 +169,11 @@ class Simulation:
             MotionResidual(c_model, fd) if fd.enabled and fd.source != "telemetry" else None
         )
         self._motor_reactions: list[dict] = []
-        self.link = None  # None: ideal link; else setpoints go over Swarmlink (iap.bus)
-        if sc.bus is not None:
-            from iap.bus.link import BusLink
-
-            self.link = BusLink(
-                sc.bus,
-                c_model,
-                self.chunk * self.dt,
-                sc.simulation.seed,
-                self.allocator,
-                self.reconfiguration,
-            )  # failed sub-UAVs go through self.reconfiguration
+        # ideal, or over Swarmlink with a [bus] table (failed sub-UAVs go through
+        # self.reconfiguration)
+        self.link: SetpointLink = link_from_scenario(
+            sc, c_model, self.chunk * self.dt, self.allocator, self.reconfiguration
+        )
         self.target = ReferenceTrajectory(sc, self.model.com_in_mp_m)
 
     def reference(self, t_s: float) -> Reference:
@@ -220,128 +231,174 @@ class Simulation:
         self,
         csv_path: Path | None = None,
         progress: Callable[[float], None] | None = None,
-        on_setpoints: Callable[[float, np.ndarray, np.ndarray], None] | None = None,
-        target_source=None,
+        link: SetpointLink | None = None,
+        target: TargetOverride | None = None,
     ) -> SimResult:
-        """``on_setpoints(t, R_cmd, thrust_cmd)``: called every outer step with the
-        sub-UAVs' commands (iap.px4 mirrors them to PX4s); ``target_source``: an object
-        with ``reference(t, ref) -> Reference`` that may replace the reference (a ground
-        station, iap.px4.gcs). Both default to None: the run is unchanged."""
-        sc, plant, n = self.scenario, self.plant, self.model.n
-        log = TrajectoryLog(n, csv_path)
-        counters = RunCounters()
-        trim = self.hover_trim() if sc.initial.settled else None
-        self.controller.reset(trim)
-        state = self.initial_state(trim)
-        n_steps = int(round(sc.duration_s / self.dt))
-        lim = sc.simulation
-        thrust_cmd = plant.unpack(state.x)[4].copy()
-        R_cmd = state.R[1:].copy()
-        sub_torque = np.zeros((n, 3))
-        disturbance = np.zeros(6)
+        """Fly the scenario; ``progress(t)`` after every outer step (t in s).
+
+        ``link``: what carries the setpoints to the sub-UAVs (default :attr:`link`, the
+        scenario's; ``iap px4-bridge`` passes it wrapped in a
+        :class:`~iap.sim.link.MirroredLink`); ``target``: may replace the reference at
+        every outer step (a ground station, :class:`iap.px4.gcs.GcsTargetSource`).
+        """
+        r = self._start(csv_path, progress, self.link if link is None else link, target)
         wall0 = time.perf_counter()
         k = 0
         try:
-            for k in range(0, n_steps + 1, self.chunk):
-                t = k * self.dt
-                steps = min(self.chunk, n_steps - k)
-                if np.any(plant.contact_torque_on_sub_mp_frame(state)):
-                    counters.joint_limit_contact_s += steps * self.dt
-                if k % self.outer_every == 0:
-                    p_mp = plant.mp_position_m(state)
-                    v_mp = plant.mp_velocity_mps(state)
-                    if not (np.all(np.isfinite(state.x)) and np.all(np.isfinite(state.R))):
-                        counters.diverged_reason = f"non-finite state at t = {t:.3f} s"
-                        break
-                    ref = self.reference(t)
-                    if target_source is not None:
-                        ref = target_source.reference(t, ref)
-                    # a controlled descent (motor or bus failure) replaces the target
-                    ref = self.reconfiguration.reference(
-                        t, ref, state.x[0:3], state.x[3:6], state.R[0]
-                    )
-                    target_mp = self._mp_target(ref)
-                    pos_err = float(np.linalg.norm(p_mp - target_mp[0]))
-                    speed = float(np.linalg.norm(v_mp))
-                    if (
-                        pos_err > lim.divergence_position_error_m
-                        or speed > lim.divergence_speed_mps
-                    ):
-                        counters.diverged_reason = (
-                            f"position error {pos_err:.1f} m or speed {speed:.1f} m/s beyond "
-                            f"the divergence limits at t = {t:.3f} s"
-                        )
-                        break
-                    ps = PlatformState(
-                        t,
-                        state.x[0:3].copy(),
-                        state.x[3:6].copy(),
-                        state.R[0].copy(),
-                        state.x[6:9].copy(),
-                    )
-                    out = self.controller.compute(ps, ref)
-                    alloc = self.allocator.allocate(out.u0_body, state.R[0])
-                    thrust_cmd, R_cmd = alloc.thrust_n, alloc.attitude_cmd
-                    if on_setpoints is not None:
-                        on_setpoints(t, R_cmd, thrust_cmd)
-                    counters.outer_steps += 1
-                    counters.alloc_outside_cone_steps += int(alloc.outside_cone.any())
-                    counters.alloc_outside_thrust_steps += int(alloc.outside_thrust_range.any())
-                    residual = float(np.max(np.abs(alloc.residual_body)))
-                    counters.alloc_residual_steps += int(residual > ALLOCATION_EXACT_TOL)
-                    counters.alloc_residual_max = max(counters.alloc_residual_max, residual)
-                    log.append(self._row(t, state, p_mp, v_mp, out, alloc, disturbance, target_mp))
-                    if progress:
-                        progress(t)
-                if steps == 0:
+            for k in range(0, r.n_steps + 1, self.chunk):
+                if not self._step(r, k):
                     break
-                thrust_sub, R_sub = thrust_cmd, R_cmd  # what the sub-UAVs apply
-                if self.link is not None:
-                    meas = self.link.measure(plant, state, thrust_cmd)
-                    thrust_sub, R_sub = self.link.step(t, thrust_cmd, R_cmd, meas)
-                if k % self.inner_every == 0:
-                    _, _, _, w_sub, _ = plant.unpack(state.x)
-                    sub_torque = self.attitude.torque(state.R[1:], w_sub, R_sub)
-                thrust_now = plant.unpack(state.x)[4]  # telemetry: each sub-UAV's thrust
-                if self.detector is not None:
-                    excluded = self.allocator.excluded
-                    for d in self.detector.update(t, thrust_now, thrust_sub, excluded):
-                        self._motor_fault_detected(d, "telemetry")
-                if self.motion is not None:
-                    self.motion.sample(t, state.R[0], state.R[1:], self.detector.expected_n)
-                    if k % self.outer_every == 0:
-                        w_now = state.x[6:9]
-                        found = self.motion.update(
-                            t, state.x[3:6], w_now, state.R[0], state.R[1:], excluded
-                        )
-                        for d in found:
-                            self._motor_fault_detected(d, "the platform's motion")
-                override = self.injection.thrust_override(t, thrust_now)  # the truth
-                torque = np.where(self.injection.torque_lost(t)[:, None], 0.0, sub_torque)
-                disturbance = self.disturbance.step(t, steps * self.dt)
-                inputs = PlantInputs(thrust_sub * lim.thrust_gain, torque, disturbance, override)
-                state = plant.advance(state, inputs, self.dt, steps)
         except Exception as exc:  # a run that raises still keeps its log
             if _caused_by_ctrl_c(exc):  # Ctrl-C inside a C extension comes back wrapped
-                counters.interrupted_at_s = k * self.dt
+                r.counters.interrupted_at_s = k * self.dt
             else:
-                counters.error = f"{type(exc).__name__}: {exc}"
+                r.counters.error = f"{type(exc).__name__}: {exc}"
         except KeyboardInterrupt:  # Ctrl-C: return what was simulated (status "interrupted")
-            counters.interrupted_at_s = k * self.dt
+            r.counters.interrupted_at_s = k * self.dt
         finally:
-            log.close()
-        counters.max_orthonormality_error = float(
-            np.max(np.abs(np.einsum("bji,bjk->bik", state.R, state.R) - np.eye(3)))
+            r.log.close()
+        return self._result(r, k * self.dt, wall0)
+
+    # ---- the run's steps -------------------------------------------------------------------
+    def _start(self, csv_path, progress, link: SetpointLink, target) -> _Run:
+        """The controller reset and the plant at the initial state (held hover when
+        ``[initial] settled``), the log opened."""
+        sc = self.scenario
+        trim = self.hover_trim() if sc.initial.settled else None
+        self.controller.reset(trim)
+        return _Run(
+            state=self.initial_state(trim),
+            log=TrajectoryLog(self.model.n, csv_path),
+            counters=RunCounters(),
+            link=link,
+            target=target,
+            progress=progress,
+            n_steps=int(round(sc.duration_s / self.dt)),
+            sub_torque=np.zeros((self.model.n, 3)),
+            disturbance=np.zeros(6),
+        )
+
+    def _step(self, r: _Run, k: int) -> bool:
+        """Physics step k: an outer step when due, then the chunk up to the next loop
+        instant. False when the run ends here (diverged, or at ``duration_s``)."""
+        t = k * self.dt
+        steps = min(self.chunk, r.n_steps - k)
+        if np.any(self.plant.contact_torque_on_sub_mp_frame(r.state)):
+            r.counters.joint_limit_contact_s += steps * self.dt
+        if k % self.outer_every == 0 and not self._outer_step(r, t):
+            return False
+        if steps == 0:
+            return False
+        self._inner_chunk(r, k, t, steps)
+        return True
+
+    def _outer_step(self, r: _Run, t: float) -> bool:
+        """Read the state, compute u0, allocate it, command the link, log one row.
+        False (with the reason counted) when the state has diverged."""
+        plant, state = self.plant, r.state
+        p_mp, v_mp = plant.mp_position_m(state), plant.mp_velocity_mps(state)
+        if not (np.all(np.isfinite(state.x)) and np.all(np.isfinite(state.R))):
+            r.counters.diverged_reason = f"non-finite state at t = {t:.3f} s"
+            return False
+        ref = self._reference_in_force(t, state, r.target)
+        target_mp = self._mp_target(ref)
+        r.counters.diverged_reason = self._divergence(t, p_mp, v_mp, target_mp[0])
+        if r.counters.diverged_reason is not None:
+            return False
+        ps = PlatformState(
+            t, state.x[0:3].copy(), state.x[3:6].copy(), state.R[0].copy(), state.x[6:9].copy()
+        )
+        out = self.controller.compute(ps, ref)
+        alloc = self.allocator.allocate(out.u0_body, state.R[0])
+        r.link.command(t, alloc.thrust_n, alloc.attitude_cmd)
+        _count_allocation(r.counters, alloc)
+        facts = StepFacts(
+            t,
+            state,
+            p_mp,
+            v_mp,
+            out,
+            alloc,
+            r.disturbance,
+            target_mp,
+            plant.outputs(state),
+            plant.unpack(state.x)[4],
+            self.bounds,
+        )
+        r.log.append(row(facts, self.model.n))
+        if r.progress:
+            r.progress(t)
+        return True
+
+    def _reference_in_force(self, t: float, state, target: TargetOverride | None) -> Reference:
+        """The scenario's reference at t, replaced by ``target`` (a ground station) and
+        then by a controlled descent (motor or bus failure) when one is commanded."""
+        ref = self.reference(t)
+        if target is not None:
+            ref = target.reference(t, ref)
+        return self.reconfiguration.reference(t, ref, state.x[0:3], state.x[3:6], state.R[0])
+
+    def _divergence(self, t: float, p_mp, v_mp, p_target) -> str | None:
+        """Why the run has diverged at t (MP position error or speed beyond the scenario's
+        limits, m and m/s), None when it has not."""
+        lim = self.scenario.simulation
+        pos_err = float(np.linalg.norm(p_mp - p_target))
+        speed = float(np.linalg.norm(v_mp))
+        if pos_err > lim.divergence_position_error_m or speed > lim.divergence_speed_mps:
+            return (
+                f"position error {pos_err:.1f} m or speed {speed:.1f} m/s beyond "
+                f"the divergence limits at t = {t:.3f} s"
+            )
+        return None
+
+    def _inner_chunk(self, r: _Run, k: int, t: float, steps: int) -> None:
+        """``steps`` physics steps from t: the link's setpoints, the sub-UAVs' attitude
+        torques (every inner period), fault detection, the plant advanced."""
+        plant, state = self.plant, r.state
+        thrust_sub, R_sub = r.link.deliver(t, plant, state)  # what the sub-UAVs apply
+        if k % self.inner_every == 0:
+            w_sub = plant.unpack(state.x)[3]
+            r.sub_torque = self.attitude.torque(state.R[1:], w_sub, R_sub)
+        thrust_now = plant.unpack(state.x)[4]  # telemetry: each sub-UAV's thrust
+        self._detect_motor_faults(k, t, state, thrust_now, thrust_sub)
+        override = self.injection.thrust_override(t, thrust_now)  # the truth
+        torque = np.where(self.injection.torque_lost(t)[:, None], 0.0, r.sub_torque)
+        r.disturbance = self.disturbance.step(t, steps * self.dt)
+        gain = self.scenario.simulation.thrust_gain
+        inputs = PlantInputs(thrust_sub * gain, torque, r.disturbance, override)
+        r.state = plant.advance(state, inputs, self.dt, steps)
+
+    def _detect_motor_faults(self, k: int, t: float, state, thrust_now, thrust_sub) -> None:
+        """Thrust telemetry against the commands (every loop instant) and the platform's
+        motion (sampled every instant, judged every outer step); a detection reacts."""
+        excluded = self.allocator.excluded
+        if self.detector is not None:
+            for d in self.detector.update(t, thrust_now, thrust_sub, excluded):
+                self._motor_fault_detected(d, "telemetry")
+        if self.motion is not None:
+            self.motion.sample(t, state.R[0], state.R[1:], self.detector.expected_n)
+            if k % self.outer_every == 0:
+                found = self.motion.update(
+                    t, state.x[3:6], state.x[6:9], state.R[0], state.R[1:], excluded
+                )
+                for d in found:
+                    self._motor_fault_detected(d, "the platform's motion")
+
+    def _result(self, r: _Run, t_end: float, wall0: float) -> SimResult:
+        """The run's result at t_end (s); the link's summary closes it."""
+        R = r.state.R
+        r.counters.max_orthonormality_error = float(
+            np.max(np.abs(np.einsum("bji,bjk->bik", R, R) - np.eye(3)))
         )
         return SimResult(
-            scenario=sc,
+            scenario=self.scenario,
             controller_kind=self.controller.kind,
-            trajectory=log.as_dict(),
-            counters=counters,
+            trajectory=r.log.as_dict(),
+            counters=r.counters,
             wall_time_s=time.perf_counter() - wall0,
-            simulated_s=k * self.dt,
+            simulated_s=t_end,
             controller_stats=self.controller.stats(),
-            bus=None if self.link is None else self.link.finish(k * self.dt),
+            bus=r.link.finish(t_end),
             faults=self._faults_summary(),
         )
 
@@ -388,36 +445,16 @@ class Simulation:
             ],
         }
 
-    def _row(self, t, state, p_mp, v_mp, out, alloc, disturbance, target_mp) -> np.ndarray:
-        o = self.plant.outputs(state)
-        R0 = state.R[0]
-        T = self.plant.unpack(state.x)[4]
-        parts = [
-            [t],
-            p_mp,
-            quat_wxyz_from_matrix(R0),
-            v_mp,
-            state.x[6:9],
-            out.u0_body,
-            o.wrench_applied_body,
-        ]
-        for i in range(self.model.n):
-            parts += [
-                o.thrust_force_world_n[i],
-                [T[i], np.degrees(o.joint_angle_rad[i])],
-                quat_wxyz_from_matrix(alloc.attitude_cmd[i]),
-            ]
-        excess_unclipped = self.bounds.excess(out.u0_unclipped_body, R0).max()
-        parts += [
-            disturbance,
-            target_mp[0],
-            target_mp[1],
-            self.bounds.excess(out.u0_body, R0),
-            [excess_unclipped, np.linalg.norm(o.contact_torque_mp_nm, axis=1).sum()],
-            [float(np.max(np.abs(alloc.residual_body)))],
-            [float(out.info.get(c, math.nan)) for c in CONTROLLER_COLUMNS],
-        ]
-        return np.concatenate([np.ravel(np.asarray(p, dtype=float)) for p in parts])
+
+def _count_allocation(counters: RunCounters, alloc) -> None:
+    """One outer step's allocation in the counters: outside the cone / thrust range, and
+    its residual |u0 - B f| (N or N m)."""
+    counters.outer_steps += 1
+    counters.alloc_outside_cone_steps += int(alloc.outside_cone.any())
+    counters.alloc_outside_thrust_steps += int(alloc.outside_thrust_range.any())
+    residual = float(np.max(np.abs(alloc.residual_body)))
+    counters.alloc_residual_steps += int(residual > ALLOCATION_EXACT_TOL)
+    counters.alloc_residual_max = max(counters.alloc_residual_max, residual)
 
 
 def _motor_record(injected: str, sub_uav: int, kind, at_s, reaction: dict | None) -> dict:
