@@ -157,7 +157,8 @@ def test_manual_control_moves_the_target_by_the_documented_map(link):
     yaw_rate = sm.axis(525) * sm.yaw_rate_max_radps
     np.testing.assert_allclose(
         mp_target(out1) - mp_target(out0),
-        0.5 * 2.0 * np.array([math.cos(yaw0), math.sin(yaw0), 0.0]), atol=1e-12,
+        0.5 * 2.0 * np.array([math.cos(yaw0), math.sin(yaw0), 0.0]),
+        atol=1e-12,
     )
     np.testing.assert_allclose(out1.v_mps, 2.0 * np.array([math.cos(yaw0), math.sin(yaw0), 0.0]))
     assert yaw_rad(out1.R) - yaw0 == pytest.approx(0.5 * yaw_rate, abs=1e-12)
@@ -166,7 +167,8 @@ def test_manual_control_moves_the_target_by_the_documented_map(link):
 
 def test_pitch_and_roll_sticks_stop_at_the_tilt_limit():
     src = GcsTargetSource(
-        "udpin:127.0.0.1:0", np.zeros(3),
+        "udpin:127.0.0.1:0",
+        np.zeros(3),
         StickMap(2.0, math.radians(20.0), tilt_rate_max_radps=math.radians(10.0), deadband=0.0),
     )
     gcs = GcsSender(f"udpout:127.0.0.1:{src.port}")
