@@ -2,7 +2,10 @@
 
 Multi-rate, all on one fixed physics step dt (default 1 ms):
 - every outer period (``controller.rate_hz``): read the state, compute u0, allocate it
-  to (R_i, T_i) and log one row;
+  to (R_i, T_i), command them to the setpoint link and log one row (the columns:
+  iap.sim.columns);
+- every loop instant: what the link delivers to the sub-UAVs (iap.sim.link: at once,
+  or over the Swarmlink bus with a ``[bus]`` table);
 - every inner period (``sub_uav_control.rate_hz``): each sub-UAV's attitude torque;
 - every physics step: one RKMK4 step of the full plant. Steps between loop instants
   run in one compiled call; the disturbance is sampled at each loop instant (the
@@ -43,6 +46,7 @@ from iap.model.platform import PlatformModel
 from iap.model.wrench_set import WrenchBounds
 from iap.scenario.schema import Scenario
 from iap.sim.columns import StepFacts, row
+from iap.sim.fault_summary import motor_faults_summary
 from iap.sim.link import SetpointLink, link_from_scenario
 from iap.sim.reference import ReferenceTrajectory
 from iap.sim.target_override import TargetOverride
@@ -302,8 +306,9 @@ class Simulation:
             return False
         ref = self._reference_in_force(t, state, r.target)
         target_mp = self._mp_target(ref)
-        r.counters.diverged_reason = self._divergence(t, p_mp, v_mp, target_mp[0])
-        if r.counters.diverged_reason is not None:
+        reason = self._divergence(t, p_mp, v_mp, target_mp[0])
+        if reason is not None:
+            r.counters.diverged_reason = reason
             return False
         ps = PlatformState(
             t, state.x[0:3].copy(), state.x[3:6].copy(), state.R[0].copy(), state.x[6:9].copy()
@@ -399,10 +404,17 @@ class Simulation:
             simulated_s=t_end,
             controller_stats=self.controller.stats(),
             bus=r.link.finish(t_end),
-            faults=self._faults_summary(),
+            faults=motor_faults_summary(
+                self.injection.faults,
+                self.detector,
+                self.motion,
+                self.scenario.fault_detection.source,
+                self._motor_reactions,
+                self.reconfiguration,
+            ),
         )
 
-    # ---- motor faults (docs/faults.md) ---------------------------------------------------
+    # ---- motor faults (docs/faults.md; the summary: iap.sim.fault_summary) --------------
     def _motor_fault_detected(self, d, source: str) -> None:
         """A detector declared sub-UAV d.index failed: the shared reaction."""
         if any(r["detection"].index == d.index for r in self._motor_reactions):
@@ -415,36 +427,6 @@ class Simulation:
         rec = self.reconfiguration.sub_uav_failed(d.t_s, d.index, cause, stuck, final=True)
         self._motor_reactions.append({"detection": d, **rec})
 
-    def _faults_summary(self) -> dict | None:
-        """Motor-fault records (summary.json "faults"), the detector's facts, the descent."""
-        if self.detector is None and not self.injection.faults:
-            return None
-        records = []
-        by_sub = {r["detection"].index: r for r in self._motor_reactions}
-        for f in self.injection.faults:
-            r = by_sub.pop(f.sub_uav - 1, None)
-            injected = f"{f.kind} at {f.at_s:g} s" + (
-                f" ({f.stuck_thrust_n:g} N)" if f.stuck_thrust_n is not None else ""
-            )
-            records.append(_motor_record(injected, f.sub_uav, f.kind, f.at_s, r))
-        for i, r in sorted(by_sub.items()):  # a detection with nothing injected: say so
-            records.append(_motor_record("nothing (false detection)", i + 1, None, None, r))
-        return {
-            "records": records,
-            "detector": None
-            if self.detector is None
-            else self.detector.summary()
-            | {
-                "source": self.scenario.fault_detection.source,
-                "motion": None if self.motion is None else self.motion.summary(),
-            },
-            "descent": self.reconfiguration.descent_summary(),
-            "reactions": [
-                {k: v for k, v in r.items() if k != "detection"}
-                for r in self.reconfiguration.reactions
-            ],
-        }
-
 
 def _count_allocation(counters: RunCounters, alloc) -> None:
     """One outer step's allocation in the counters: outside the cone / thrust range, and
@@ -455,34 +437,6 @@ def _count_allocation(counters: RunCounters, alloc) -> None:
     residual = float(np.max(np.abs(alloc.residual_body)))
     counters.alloc_residual_steps += int(residual > ALLOCATION_EXACT_TOL)
     counters.alloc_residual_max = max(counters.alloc_residual_max, residual)
-
-
-def _motor_record(injected: str, sub_uav: int, kind, at_s, reaction: dict | None) -> dict:
-    """One summary.json "faults" entry for a motor fault."""
-    if reaction is None:
-        return {
-            "injected": injected,
-            "node": sub_uav,
-            "kind": kind,
-            "at_s": at_s,
-            "detected_at_s": None,
-            "detected_as": None,
-            "reaction": "not detected",
-        }
-    d = reaction["detection"]
-    what = {
-        "excluded": "excluded and rebuilt" if reaction.get("rebuild") else "excluded",
-        "controlled_descent": "controlled descent",
-    }.get(reaction["reaction"], reaction["reaction"])
-    return {
-        "injected": injected,
-        "node": sub_uav,
-        "kind": kind,
-        "at_s": at_s,
-        "detected_at_s": d.t_s,
-        "detected_as": d.kind,
-        "reaction": f"{what} at {d.t_s:.3f} s: {reaction['detail']}",
-    }
 
 
 def _caused_by_ctrl_c(exc: BaseException) -> bool:
