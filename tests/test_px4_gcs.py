@@ -13,6 +13,7 @@ from iap.px4.gcs import INT16_INVALID, GcsTargetSource, StickMap
 from iap.px4.gcs_send import GcsSender
 from iap.px4.mavlink import mavlink2
 from iap.scenario.loader import load_scenario, with_overrides
+from iap.sim.link import MirroredLink
 from iap.sim.loop import Simulation
 from iap.so3 import attitude_error_angle_rad, exp_so3, matrix_from_quat_wxyz, tilt_rad
 
@@ -156,7 +157,8 @@ def test_manual_control_moves_the_target_by_the_documented_map(link):
     yaw_rate = sm.axis(525) * sm.yaw_rate_max_radps
     np.testing.assert_allclose(
         mp_target(out1) - mp_target(out0),
-        0.5 * 2.0 * np.array([math.cos(yaw0), math.sin(yaw0), 0.0]), atol=1e-12,
+        0.5 * 2.0 * np.array([math.cos(yaw0), math.sin(yaw0), 0.0]),
+        atol=1e-12,
     )
     np.testing.assert_allclose(out1.v_mps, 2.0 * np.array([math.cos(yaw0), math.sin(yaw0), 0.0]))
     assert yaw_rad(out1.R) - yaw0 == pytest.approx(0.5 * yaw_rate, abs=1e-12)
@@ -165,7 +167,8 @@ def test_manual_control_moves_the_target_by_the_documented_map(link):
 
 def test_pitch_and_roll_sticks_stop_at_the_tilt_limit():
     src = GcsTargetSource(
-        "udpin:127.0.0.1:0", np.zeros(3),
+        "udpin:127.0.0.1:0",
+        np.zeros(3),
         StickMap(2.0, math.radians(20.0), tilt_rate_max_radps=math.radians(10.0), deadband=0.0),
     )
     gcs = GcsSender(f"udpout:127.0.0.1:{src.port}")
@@ -221,7 +224,7 @@ def test_position_target_sent_mid_run_moves_the_closed_loop_there():
             wait_readable(src)
             sent.append(t)
 
-    res = sim.run(on_setpoints=on_setpoints, target_source=src)
+    res = sim.run(link=MirroredLink(sim.link, on_setpoints), target=src)
     gcs.close()
     src.close()
     assert res.counters.error is None and res.counters.diverged_reason is None
@@ -249,7 +252,7 @@ def test_sticks_drive_the_closed_loop_by_the_integrated_target():
             gcs.send_manual_control(x=0, y=0, z=500, r=0)
             wait_readable(src)
 
-    res = sim.run(on_setpoints=on_setpoints, target_source=src)
+    res = sim.run(link=MirroredLink(sim.link, on_setpoints), target=src)
     gcs.close()
     src.close()
     hist = np.array(src.history)
