@@ -3,16 +3,28 @@
 An outer controller maps the platform's state and reference to the 6-D wrench
 u0 = (F0, tau0) in the body frame {F1}, inside the admissible set U (eq. 6). The
 simulation loop calls ``compute`` at the controller's own rate (``rate_hz``).
-To add a controller: subclass :class:`OuterController`, set ``kind``, implement
-``compute``, and register it in :mod:`iap.control.registry`.
+To add a controller: in one module, subclass :class:`OuterController`, give it a
+settings model (its ``[controller.<kind>]`` table) and a :data:`ControllerFactory`,
+export them as a :class:`ControllerEntry`, and add that entry to
+:data:`iap.control.registry.CONTROLLERS` (one line). The scenario's ``controller.kind``
+and its settings tables are built from the registry.
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from pydantic import BaseModel
+
+    from iap.model.platform import PlatformModel
+    from iap.model.wrench_set import WrenchBounds
+    from iap.scenario.schema import Limits, Scenario
 
 
 @dataclass(frozen=True)
@@ -79,3 +91,38 @@ class OuterController(ABC):
     def stats(self) -> dict | None:
         """Solver statistics for summary.json (optimising controllers); None otherwise."""
         return None
+
+
+@dataclass(frozen=True)
+class ControllerContext:
+    """What a factory may need besides its own settings, the model and U."""
+
+    rate_hz: float  # the outer loop's rate, controller.rate_hz (Hz)
+    limits: Limits  # U of eq. (6) and the state constraints of (8)
+    scenario: Scenario  # the whole scenario: only for gmpc's constructor (to be removed)
+
+
+#: factory(settings, model, bounds, context) -> the controller, for every kind.
+ControllerFactory = Callable[
+    ["BaseModel", "PlatformModel", "WrenchBounds", ControllerContext], OuterController
+]
+
+
+@dataclass(frozen=True)
+class ControllerEntry:
+    """One outer controller as the registry knows it.
+
+    ``settings``: the pydantic model of its ``[controller.<kind>]`` table (defaults are
+    the table's defaults); ``description``: one line, used for that table's description
+    in the schema, by ``iap compare`` and in the docs; ``knows_speed_bound``: whether
+    the law itself respects limits.speed_max_mps (compare's wording of a speed
+    overrun); ``explain``: an optional extra sentence of compare's diagnosis from the
+    settings (e.g. the PID's anti-windup), or None.
+    """
+
+    kind: str
+    settings: type[BaseModel]
+    factory: ControllerFactory
+    description: str
+    knows_speed_bound: bool = False
+    explain: Callable[[Any], str | None] | None = None

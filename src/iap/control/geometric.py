@@ -14,12 +14,40 @@ projected into U.
 
 from __future__ import annotations
 
-import numpy as np
+from typing import Annotated
 
-from iap.control.base import ControlOutput, OuterController, PlatformState, Reference
+import numpy as np
+from pydantic import Field
+
+from iap.control.base import (
+    ControllerContext,
+    ControllerEntry,
+    ControlOutput,
+    OuterController,
+    PlatformState,
+    Reference,
+)
 from iap.model.platform import PlatformModel
 from iap.model.wrench_set import WrenchBounds
+from iap.scenario.fields import PositiveFloat, StrictBool, StrictModel
 from iap.so3 import E3
+
+
+class GeometricGains(StrictModel):
+    """Gains of the terminal laws (9), (10), (13), (14)."""
+
+    k1_per_s: Annotated[PositiveFloat, Field(description="k1 of (9): w_d = -k1 e_R [1/s]")] = 2.0
+    k2_per_s: Annotated[
+        PositiveFloat, Field(description="k2 of (10): angular-rate error decay [1/s]")
+    ] = 6.0
+    k3_per_s: Annotated[PositiveFloat, Field(description="k3 of (13): v_d = -k3 p_e [1/s]")] = 0.8
+    k4_per_s: Annotated[
+        PositiveFloat, Field(description="k4 of (14): velocity error decay [1/s]")
+    ] = 3.0
+    # Not in the paper: cap |v_d| at speed_max_mps so the stand-alone law respects it.
+    saturate_velocity: Annotated[
+        StrictBool, Field(description="Cap |v_d| at limits.speed_max_mps (not in the paper)")
+    ] = True
 
 
 def attitude_terminal_law(
@@ -136,3 +164,19 @@ def terminal_wrench(
         F0 = F0 - state.R.T @ np.asarray(d_F_world)
         tau0 = tau0 - np.asarray(d_tau_body)
     return np.concatenate([F0, tau0])
+
+
+def make_geometric(
+    gains: GeometricGains, model: PlatformModel, bounds: WrenchBounds, context: ControllerContext
+) -> GeometricController:
+    return GeometricController(model, bounds, gains, context.limits.speed_max_mps)
+
+
+ENTRY = ControllerEntry(
+    kind="geometric",
+    settings=GeometricGains,
+    factory=make_geometric,
+    description="The terminal laws (9), (10), (13), (14) alone, clipped to U "
+    "(their gains are also gmpc's terminal laws)",
+    knows_speed_bound=True,
+)

@@ -21,9 +21,14 @@ The integrals advance by forward Euler over the time between two calls.
 
 from __future__ import annotations
 
+from typing import Annotated, Literal
+
 import numpy as np
+from pydantic import Field
 
 from iap.control.base import (
+    ControllerContext,
+    ControllerEntry,
     ControlOutput,
     HoverTrim,
     OuterController,
@@ -32,11 +37,60 @@ from iap.control.base import (
 )
 from iap.model.platform import PlatformModel
 from iap.model.wrench_set import WrenchBounds
+from iap.scenario.fields import NonNegFloat, PositiveFloat, StrictModel
 from iap.so3 import E3, vee
 
 # Relative change below which the clip to U counts as "not clipped" (round-off of the
 # projection's frame changes).
 _CLIP_TOL = 1e-9
+
+
+class PidGains(StrictModel):
+    """Cascaded PID baseline (`pid`); tuning and step responses in docs/pid-baseline.md.
+
+    Gains act on accelerations (the controller scales them by its model's m_t and M_t),
+    so each loop is a double integrator with closed-loop polynomial
+    s^3 + kd s^2 + kp s + ki = (s + w)^2 (s + 0.2 w): w = 1.2 rad/s (position) and
+    4 rad/s (attitude), integral pole at 0.2 w.
+    """
+
+    position_kp_per_s2: Annotated[
+        PositiveFloat, Field(description="Position loop proportional gain, w^2 + 0.4 w^2 [1/s^2]")
+    ] = 2.016
+    position_ki_per_s3: Annotated[
+        NonNegFloat, Field(description="Position loop integral gain, 0.2 w^3 [1/s^3]")
+    ] = 0.3456
+    position_kd_per_s: Annotated[
+        NonNegFloat, Field(description="Position loop derivative gain, 2.2 w [1/s]")
+    ] = 2.64
+    attitude_kp_per_s2: Annotated[
+        PositiveFloat, Field(description="Attitude loop proportional gain [1/s^2]")
+    ] = 22.4
+    attitude_ki_per_s3: Annotated[
+        NonNegFloat, Field(description="Attitude loop integral gain [1/s^3]")
+    ] = 12.8
+    attitude_kd_per_s: Annotated[
+        NonNegFloat, Field(description="Attitude loop derivative gain [1/s]")
+    ] = 8.8
+    # Anti-windup against the clip to U: back-calculation (Astrom & Hagglund) with a
+    # tracking time constant T_t = sqrt(Ti Td) per loop, clamping (hold a loop's
+    # integral while its output is clipped), or none (kept to show windup).
+    anti_windup: Annotated[
+        Literal["back_calculation", "clamping", "none"],
+        Field(description="Anti-windup against the clip to U: back_calculation, clamping or none"),
+    ] = "back_calculation"
+    position_antiwindup_time_constant_s: Annotated[
+        PositiveFloat,
+        Field(
+            description="Anti-windup tracking time constant, position (sqrt(Ti Td) = 2.77 s) [s]"
+        ),
+    ] = 2.8
+    attitude_antiwindup_time_constant_s: Annotated[
+        PositiveFloat,
+        Field(
+            description="Anti-windup tracking time constant, attitude (sqrt(Ti Td) = 0.83 s) [s]"
+        ),
+    ] = 0.8
 
 
 class PidController(OuterController):
@@ -126,3 +180,30 @@ class PidController(OuterController):
             is_clipped = np.linalg.norm(gap) > _CLIP_TOL * (1.0 + np.linalg.norm(commanded))
             return -integrand if is_clipped else np.zeros(3)
         return np.zeros(3)
+
+
+def make_pid(
+    gains: PidGains, model: PlatformModel, bounds: WrenchBounds, context: ControllerContext
+) -> PidController:
+    return PidController(model, bounds, gains)
+
+
+#: What each anti-windup mode did while the command was clipped (iap compare's diagnosis).
+WINDUP_SENTENCES = {
+    "none": "windup: no anti-windup, so the integrals kept growing while the command was "
+    "clipped and unwind only after the error changes sign (overshoot)",
+    "clamping": "windup: clamping held the integrals while the command was clipped, so "
+    "what drove the platform was the saturated proportional-derivative action",
+    "back_calculation": "windup: back-calculation pulled the integrals back towards what U "
+    "allows while the command was clipped, so what drove the platform was the "
+    "saturated proportional-derivative action",
+}
+
+ENTRY = ControllerEntry(
+    kind="pid",
+    settings=PidGains,
+    factory=make_pid,
+    description="Cascaded PID on accelerations, clipped to U, blind to the speed bound "
+    "(the paper's baseline, docs/pid-baseline.md)",
+    explain=lambda gains: WINDUP_SENTENCES[gains.anti_windup],
+)

@@ -1,28 +1,52 @@
-"""Controller kinds by name: the one place the scenario's `[controller] kind` is resolved."""
+"""Outer controllers by kind: the one list the scenario's ``[controller]`` section is built from.
+
+Each entry pairs a settings model (the ``[controller.<kind>]`` table) with a factory of
+one signature, ``factory(settings, model, bounds, context)`` (iap.control.base). The
+schema derives ``controller.kind`` and the settings tables from :data:`CONTROLLERS`;
+``iap compare`` and the docs take each controller's one-line description from it.
+Adding a controller: one module that exports a :class:`ControllerEntry`, one line here.
+"""
 
 from __future__ import annotations
 
-from iap.control.base import OuterController
+from iap.control import geometric, pid
+from iap.control.base import ControllerContext, ControllerEntry, OuterController
+from iap.control.gmpc_settings import GmpcConfig
 from iap.errors import ScenarioError
 
 
+def _make_gmpc(settings, model, bounds, context: ControllerContext) -> OuterController:
+    """gmpc reads its settings and the terminal laws' gains from the whole scenario."""
+    from iap.control.gmpc.controller import GmpcController  # heavy (CasADi): on demand
+
+    return GmpcController(model, bounds, context.scenario)
+
+
+GMPC = ControllerEntry(
+    kind="gmpc",
+    settings=GmpcConfig,
+    factory=_make_gmpc,
+    description="The paper's geometric MPC (8) on SO(3) x R^3, with U, the speed and tilt "
+    "bounds, obstacles and terminal sets (docs/gmpc.md)",
+    knows_speed_bound=True,
+)
+
+#: Every registered controller, in the order of --help and of `iap compare`'s columns.
+CONTROLLERS: tuple[ControllerEntry, ...] = (GMPC, geometric.ENTRY, pid.ENTRY)
+
+CONTROLLER_KINDS = tuple(e.kind for e in CONTROLLERS)
+_BY_KIND = {e.kind: e for e in CONTROLLERS}
+
+
+def controller_entry(kind: str) -> ControllerEntry:
+    """The registry entry of ``kind``; another kind is a ScenarioError on controller.kind."""
+    if kind not in _BY_KIND:
+        raise ScenarioError("controller.kind", f"one of {CONTROLLER_KINDS}", kind)
+    return _BY_KIND[kind]
+
+
 def make_controller(kind: str, scenario, model, bounds) -> OuterController:
-    """Build the outer controller ``kind`` with the scenario's settings for it."""
-    if kind == "gmpc":
-        from iap.control.gmpc.controller import GmpcController
-
-        return GmpcController(model, bounds, scenario)
-    if kind == "geometric":
-        from iap.control.geometric import GeometricController
-
-        return GeometricController(
-            model, bounds, scenario.controller.geometric, scenario.limits.speed_max_mps
-        )
-    if kind == "pid":
-        from iap.control.pid import PidController
-
-        return PidController(model, bounds, scenario.controller.pid)
-    raise ScenarioError("controller.kind", f"one of {CONTROLLER_KINDS}", kind)
-
-
-CONTROLLER_KINDS = ("gmpc", "geometric", "pid")
+    """Build the outer controller ``kind`` from its ``[controller.<kind>]`` table."""
+    entry = controller_entry(kind)
+    context = ControllerContext(scenario.controller.rate_hz, scenario.limits, scenario)
+    return entry.factory(getattr(scenario.controller, kind), model, bounds, context)

@@ -12,12 +12,18 @@ import math
 from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, Strict, model_validator
+from pydantic import AfterValidator, Field, Strict, create_model, model_validator
 from pydantic_core import PydanticCustomError
 
-#: Largest magnitude of any number in a scenario: beyond it the physics and the solvers
-#: overflow (1e308 values), and no platform of this kind comes near it.
-MAX_ABS = 1.0e6
+from iap.scenario.fields import MAX_ABS as MAX_ABS  # part of the schema's contract
+from iap.scenario.fields import (
+    NonNegFloat,
+    Number,
+    PositiveFloat,
+    StrictBool,
+)
+from iap.scenario.fields import StrictModel as _Strict
+
 #: Longest duration_s (s): the trajectory is logged at the outer rate, so an unbounded
 #: duration fills the disk (1 h at 50 Hz: 180 000 rows, ~200 MB of CSV).
 MAX_DURATION_S = 3600.0
@@ -30,20 +36,9 @@ MOTOR_LAG_STEP_RATIO = 2.5
 #: Seeds: numpy's SeedSequence takes any non-negative integer; bounded to 63 bits.
 SEED_MAX = 2**63 - 1
 
-# Strict numbers: an int or a float (not a bool, not a string), finite, |x| <= MAX_ABS.
-Number = Annotated[float, Strict(), Field(ge=-MAX_ABS, le=MAX_ABS)]
-StrictBool = Annotated[bool, Strict()]
 Vec3 = tuple[Number, Number, Number]
 Mat3 = tuple[Vec3, Vec3, Vec3]
-PositiveFloat = Annotated[float, Strict(), Field(gt=0.0, le=MAX_ABS)]
-NonNegFloat = Annotated[float, Strict(), Field(ge=0.0, le=MAX_ABS)]
 Angle90 = Annotated[float, Strict(), Field(gt=0.0, lt=90.0)]  # deg, open interval
-
-
-class _Strict(BaseModel):
-    """Unknown fields are errors; NaN and infinities are rejected everywhere."""
-
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
 
 
 def cross_field_error(field: str, expected: str, got: object) -> PydanticCustomError:
@@ -298,215 +293,40 @@ class Disturbance(_Strict):
     ] = 1.0
 
 
-class GeometricGains(_Strict):
-    """Gains of the terminal laws (9), (10), (13), (14)."""
+def _controller_config() -> type[_Strict]:
+    """The ``[controller]`` section, from the registry (iap.control.registry): ``kind`` is
+    one of the registered kinds, and each kind has its ``[controller.<kind>]`` table
+    with its settings model's defaults (every table is always there: gmpc also reads the
+    geometric gains of its terminal laws)."""
+    from iap.control.registry import CONTROLLER_KINDS, CONTROLLERS
 
-    k1_per_s: Annotated[PositiveFloat, Field(description="k1 of (9): w_d = -k1 e_R [1/s]")] = 2.0
-    k2_per_s: Annotated[
-        PositiveFloat, Field(description="k2 of (10): angular-rate error decay [1/s]")
-    ] = 6.0
-    k3_per_s: Annotated[PositiveFloat, Field(description="k3 of (13): v_d = -k3 p_e [1/s]")] = 0.8
-    k4_per_s: Annotated[
-        PositiveFloat, Field(description="k4 of (14): velocity error decay [1/s]")
-    ] = 3.0
-    # Not in the paper: cap |v_d| at speed_max_mps so the stand-alone law respects it.
-    saturate_velocity: Annotated[
-        StrictBool, Field(description="Cap |v_d| at limits.speed_max_mps (not in the paper)")
-    ] = True
-
-
-class PidGains(_Strict):
-    """Cascaded PID baseline (`pid`); tuning and step responses in docs/pid-baseline.md.
-
-    Gains act on accelerations (the controller scales them by its model's m_t and M_t),
-    so each loop is a double integrator with closed-loop polynomial
-    s^3 + kd s^2 + kp s + ki = (s + w)^2 (s + 0.2 w): w = 1.2 rad/s (position) and
-    4 rad/s (attitude), integral pole at 0.2 w.
-    """
-
-    position_kp_per_s2: Annotated[
-        PositiveFloat, Field(description="Position loop proportional gain, w^2 + 0.4 w^2 [1/s^2]")
-    ] = 2.016
-    position_ki_per_s3: Annotated[
-        NonNegFloat, Field(description="Position loop integral gain, 0.2 w^3 [1/s^3]")
-    ] = 0.3456
-    position_kd_per_s: Annotated[
-        NonNegFloat, Field(description="Position loop derivative gain, 2.2 w [1/s]")
-    ] = 2.64
-    attitude_kp_per_s2: Annotated[
-        PositiveFloat, Field(description="Attitude loop proportional gain [1/s^2]")
-    ] = 22.4
-    attitude_ki_per_s3: Annotated[
-        NonNegFloat, Field(description="Attitude loop integral gain [1/s^3]")
-    ] = 12.8
-    attitude_kd_per_s: Annotated[
-        NonNegFloat, Field(description="Attitude loop derivative gain [1/s]")
-    ] = 8.8
-    # Anti-windup against the clip to U: back-calculation (Astrom & Hagglund) with a
-    # tracking time constant T_t = sqrt(Ti Td) per loop, clamping (hold a loop's
-    # integral while its output is clipped), or none (kept to show windup).
-    anti_windup: Annotated[
-        Literal["back_calculation", "clamping", "none"],
-        Field(description="Anti-windup against the clip to U: back_calculation, clamping or none"),
-    ] = "back_calculation"
-    position_antiwindup_time_constant_s: Annotated[
-        PositiveFloat,
-        Field(
-            description="Anti-windup tracking time constant, position (sqrt(Ti Td) = 2.77 s) [s]"
+    tables = {
+        e.kind: (Annotated[e.settings, Field(description=e.description)], e.settings())
+        for e in CONTROLLERS
+    }
+    kinds = ", ".join(CONTROLLER_KINDS)
+    return create_model(
+        "ControllerConfig",
+        __base__=_Strict,
+        __module__=__name__,
+        kind=(
+            Annotated[
+                Literal[CONTROLLER_KINDS],
+                Field(description=f"Outer controller: {kinds} (iap.control.registry)"),
+            ],
+            "geometric",
         ),
-    ] = 2.8
-    attitude_antiwindup_time_constant_s: Annotated[
-        PositiveFloat,
-        Field(
-            description="Anti-windup tracking time constant, attitude (sqrt(Ti Td) = 0.83 s) [s]"
+        rate_hz=(
+            Annotated[
+                PositiveFloat, Field(description="Outer loop rate (paper: MPC 50-100 Hz) [Hz]")
+            ],
+            50.0,
         ),
-    ] = 0.8
+        **tables,
+    )
 
 
-class GmpcWeights(_Strict):
-    """Stage and terminal weights of the OCP (8), Propositions 1-2 (defaults: docs/gmpc.md)."""
-
-    q_attitude: Annotated[NonNegFloat, Field(description="Stage weight on tr(I - R_e) [-]")] = 4.0
-    q11: Annotated[NonNegFloat, Field(description="N_r stage weight on |e_R|^2 [-]")] = 2.0
-    q12: Annotated[
-        NonNegFloat, Field(description="N_r stage weight on |w0 - w_d|^2, w_d of (9) [s^2/rad^2]")
-    ] = 0.5
-    r1: Annotated[NonNegFloat, Field(description="N_r stage weight on |tau0|^2 [1/(N m)^2]")] = 0.05
-    q21: Annotated[NonNegFloat, Field(description="N_t stage weight on |p_e|^2 [1/m^2]")] = 4.0
-    q22: Annotated[
-        NonNegFloat, Field(description="N_t stage weight on |v0 - v_d|^2, v_d of (13) [s^2/m^2]")
-    ] = 1.0
-    r21: Annotated[
-        NonNegFloat, Field(description="N_t stage weight on |F0 + m_t R0^T g e3|^2 [1/N^2]")
-    ] = 0.01
-    # on |F - F_previous step|^2 at stage 0 (1/N^2): smooths the command, but with the
-    # sub-UAVs' lag it can make the approach oscillate (docs/gmpc.md); off by default
-    force_rate: Annotated[
-        NonNegFloat,
-        Field(
-            description="Weight on |F - F_previous|^2 at stage 0; 0 = off (docs/gmpc.md) [1/N^2]"
-        ),
-    ] = 0.0
-    h11: Annotated[
-        PositiveFloat, Field(description="V_r terminal weight of |w0 - w_d|^2 [s^2/rad^2]")
-    ] = 1.0
-    h21: Annotated[PositiveFloat, Field(description="V_t terminal weight of |p_e|^2 [1/m^2]")] = 1.0
-    h22: Annotated[
-        PositiveFloat, Field(description="V_t terminal weight of |v0 - v_d|^2 [s^2/m^2]")
-    ] = 1.0
-
-
-class GmpcConfig(_Strict):
-    """The geometric MPC `gmpc` (docs/gmpc.md): horizon, weights, softening, budget."""
-
-    horizon_steps: Annotated[
-        Annotated[int, Strict(), Field(ge=2, le=200)],
-        Field(description="Prediction horizon N [steps]"),
-    ] = 20
-    step_s: Annotated[PositiveFloat, Field(description="Prediction step [s]")] = 0.05
-    weights: Annotated[
-        GmpcWeights, Field(description="Stage and terminal weights of the OCP (8)")
-    ] = GmpcWeights()
-    # Exact penalties of the softened constraints, per unit of normalised violation:
-    # state constraints (speed, tilt, obstacles) and the terminal sets.
-    state_slack_weight: Annotated[
-        PositiveFloat,
-        Field(description="Penalty per unit of normalised speed, tilt or obstacle violation [-]"),
-    ] = 1.0e5
-    terminal_slack_weight: Annotated[
-        PositiveFloat,
-        Field(description="Penalty per unit of normalised terminal-set violation [-]"),
-    ] = 1.0e2
-    # The sub-UAVs' lag (identified from this scenario, iap.control.actuator_lag) in the
-    # prediction: the state carries the applied force; the command may lead it by at
-    # most force_lead_max_n per axis, and U's force bounds shrink by the margin that
-    # lead needs (docs/gmpc.md). False: the paper's model, force applied at once.
-    actuator_lag: Annotated[
-        StrictBool,
-        Field(description="Predict the sub-UAVs' identified lag (false: the paper's model)"),
-    ] = True
-    force_lead_max_n: Annotated[
-        PositiveFloat,
-        Field(description="Most the command may lead the applied force, per axis [N]"),
-    ] = 2.0
-    torque_lead_max_nm: Annotated[
-        PositiveFloat,
-        Field(description="Most the command may lead the applied torque, per body axis [N m]"),
-    ] = 1.0
-    # Disturbance observer (iap.control.disturbance_observer): offset-free tracking.
-    disturbance_observer: Annotated[
-        StrictBool, Field(description="Estimate the disturbance for offset-free tracking")
-    ] = True
-    observer_time_constant_s: Annotated[
-        PositiveFloat, Field(description="Time constant of the disturbance observer [s]")
-    ] = 0.3
-    # Extra margins the plan keeps inside the limits, by hand (0: none; the lag model
-    # and the lead margin replace the old 0.12 m/s and 5 %):
-    speed_margin_mps: Annotated[
-        NonNegFloat, Field(description="The MPC plans with v_max minus this [m/s]")
-    ] = 0.0
-    force_margin: Annotated[
-        Annotated[float, Strict(), Field(ge=0.0, lt=1.0)],
-        Field(description="Fraction of F_m,h and F_m,z kept as margin [-]"),
-    ] = 0.0
-    thrust_gain_max: Annotated[
-        Annotated[float, Strict(), Field(ge=1.0, le=2.0)],
-        Field(
-            description=(
-                "Largest ratio of applied to commanded thrust the sub-UAVs may have (their "
-                "spec); the MPC plans with U's force and torque bounds divided by it, so "
-                "the applied wrench stays in U [-]"
-            )
-        ),
-    ] = 1.0
-    obstacle_margin_m: Annotated[
-        NonNegFloat, Field(description="Keep-out distance beyond each obstacle's radius [m]")
-    ] = 0.3
-    # Plan inside the producible wrench set W_in too (iap.model.producible_set), with
-    # about this many facets for its force polytope (more: closer to W, larger QPs).
-    producible_set: Annotated[
-        StrictBool, Field(description="Plan inside the producible wrench set W_in too")
-    ] = True
-    producible_force_facets: Annotated[
-        Annotated[int, Strict(), Field(ge=8, le=128)],
-        Field(description="About this many facets for W_in's force polytope [-]"),
-    ] = 32
-    # Per-solve time budget; None = the control period 1 / rate_hz. Solves over it are
-    # always counted; with enforce_time_budget they are replaced by the fallback (what
-    # a real-time deployment wants). Off by default so that a simulation does not
-    # depend on the load of the machine it runs on (replays reproduce exactly).
-    time_budget_s: Annotated[
-        PositiveFloat | None,
-        Field(description="Per-solve time budget; null = the control period 1 / rate_hz [s]"),
-    ] = None
-    enforce_time_budget: Annotated[
-        StrictBool, Field(description="Replace solves over the budget by the fallback (real time)")
-    ] = False
-    # SQP iterations: to convergence on the first step, then one per step (RTI).
-    first_step_sqp_iterations: Annotated[
-        Annotated[int, Strict(), Field(ge=1, le=200)],
-        Field(description="SQP iterations on the first step (to convergence) [-]"),
-    ] = 50
-    iterations_per_step: Annotated[
-        Annotated[int, Strict(), Field(ge=1, le=50)],
-        Field(description="SQP iterations per later step (1 = RTI) [-]"),
-    ] = 1
-
-
-class ControllerConfig(_Strict):
-    kind: Annotated[
-        Literal["gmpc", "geometric", "pid"],
-        Field(description="Outer controller: gmpc, geometric or pid (iap.control.registry)"),
-    ] = "geometric"
-    rate_hz: Annotated[
-        PositiveFloat, Field(description="Outer loop rate (paper: MPC 50-100 Hz) [Hz]")
-    ] = 50.0
-    geometric: Annotated[
-        GeometricGains,
-        Field(description="Gains of the geometric terminal laws (also gmpc's terminal laws)"),
-    ] = GeometricGains()
-    pid: Annotated[PidGains, Field(description="Gains of the cascaded PID baseline")] = PidGains()
-    gmpc: Annotated[GmpcConfig, Field(description="Settings of the geometric MPC")] = GmpcConfig()
+ControllerConfig = _controller_config()
 
 
 class AllocationConfig(_Strict):
