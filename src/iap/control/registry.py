@@ -9,7 +9,7 @@ Adding a controller: one module that exports a :class:`ControllerEntry`, one lin
 
 from __future__ import annotations
 
-from iap.control import geometric, pid
+from iap.control import geometric, lqr, pid
 from iap.control.base import ControllerContext, ControllerEntry, OuterController
 from iap.control.gmpc_settings import GmpcConfig
 from iap.errors import ScenarioError
@@ -32,7 +32,7 @@ GMPC = ControllerEntry(
 )
 
 #: Every registered controller, in the order of --help and of `iap compare`'s columns.
-CONTROLLERS: tuple[ControllerEntry, ...] = (GMPC, geometric.ENTRY, pid.ENTRY)
+CONTROLLERS: tuple[ControllerEntry, ...] = (GMPC, geometric.ENTRY, pid.ENTRY, lqr.ENTRY)
 
 CONTROLLER_KINDS = tuple(e.kind for e in CONTROLLERS)
 _BY_KIND = {e.kind: e for e in CONTROLLERS}
