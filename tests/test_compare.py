@@ -7,7 +7,7 @@ import sys
 import pytest
 
 from iap.analysis.compare import TABLE_ROWS, parse_controllers
-from iap.control.registry import CONTROLLER_KINDS
+from iap.control.registry import CONTROLLER_KINDS, controller_entry
 from iap.errors import ScenarioError
 
 
@@ -33,6 +33,7 @@ def test_compare_paper_scenarios(tmp_path, scenario):
         assert s["controller"] == kind and s["simulated_s"] == pytest.approx(3.0)
         assert data["table"]["status"][kind] == s["status"]
         assert kind in out and data["diagnosis"][kind]["text"].startswith("status")
+        assert data["descriptions"][kind] == controller_entry(kind).description  # registry's
     html = (tmp_path / "report.html").read_text()
     assert "Comparison" in html and html.count("data:image/png;base64") == 5
     for png in ("compare_errors.png", "compare_speed.png", "compare_saturation.png"):
@@ -57,6 +58,22 @@ def test_pid_from_the_paper_initial_error_is_explained(tmp_path):
     assert d["pid"]["clipped_fraction"] > 0.0 and d["pid"]["over_speed_s"] > 0.0
     assert d["geometric"]["over_speed_s"] == 0.0
     assert "saturation" in d["pid"]["text"] and "windup" in d["pid"]["text"]
+
+
+def test_lqr_has_its_column_and_is_explained(tmp_path):
+    """The LQR baseline in a comparison: a column, its registry description, and from the
+    paper's 13 m error the saturation and speed facts of a law blind to the bound."""
+    code, out = run_cli(
+        "compare", "paper-flight", "--controllers", "pid,lqr", "--out", str(tmp_path), "--no-plots"
+    )
+    assert code == 0, out
+    data = json.loads((tmp_path / "comparison.json").read_text())
+    assert data["controllers"] == ["pid", "lqr"]
+    assert all("lqr" in cells for cells in data["table"].values())
+    assert data["descriptions"]["lqr"].startswith("Error-state LQR on SO(3) x R^3")
+    d = data["diagnosis"]["lqr"]
+    assert d["clipped_fraction"] > 0.0 and d["note"] is None
+    assert "does not know the bound" in d["text"] and "windup" not in d["text"]
 
 
 @pytest.mark.parametrize("text", ["", "geometric,magic", "pid,pid"])

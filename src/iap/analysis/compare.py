@@ -8,7 +8,8 @@ is built from the summaries and the trajectories those runs wrote.
 The diagnosis says, from the logged data alone, why a controller did what it did:
 how much of the flight its command lay outside U before clipping (saturation), how
 long it exceeded the speed bound, how long a joint sat on its cone limit (joint
-limits), and for the PID which anti-windup it ran (windup, docs/pid-baseline.md).
+limits), and what the controller's registry entry adds (for the PID: which anti-windup
+it ran, docs/pid-baseline.md). Each controller is named by its registry description.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from matplotlib.figure import Figure
 
 from iap.analysis.metrics import position_error_m, trajectory_attitude_error_deg
 from iap.analysis.plots import load_trajectory
-from iap.control.registry import CONTROLLER_KINDS
+from iap.control.registry import CONTROLLER_KINDS, controller_entry
 from iap.errors import ScenarioError
 from iap.scenario.loader import with_overrides
 from iap.scenario.schema import Scenario
@@ -85,6 +86,7 @@ def run_comparison(
             {
                 "scenario": scenario.name,
                 "controllers": list(kinds),
+                "descriptions": {k: controller_entry(k).description for k in kinds},
                 "table": table,
                 "diagnosis": {r.kind: r.diagnosis for r in runs},
             },
@@ -100,6 +102,8 @@ def run_comparison(
 
 def diagnose(scenario: Scenario, summary: dict, traj: dict[str, np.ndarray]) -> dict:
     """Saturation, speed, joint-limit and windup facts of one run, with a sentence."""
+    entry = controller_entry(scenario.controller.kind)
+    settings = getattr(scenario.controller, entry.kind)
     t = traj["t_s"]
     n = len(t)
     dt = float(np.median(np.diff(t))) if n > 1 else 0.0
@@ -118,9 +122,8 @@ def diagnose(scenario: Scenario, summary: dict, traj: dict[str, np.ndarray]) -> 
         "joint_limit_contact_s": summary.get("joint_limit_contact_s"),
         "allocation_outside_cone_steps": summary.get("allocation_outside_cone_steps"),
         "max_joint_angle_deg": summary.get("max_joint_angle_deg"),
-        "anti_windup": scenario.controller.pid.anti_windup
-        if scenario.controller.kind == "pid"
-        else None,
+        "knows_speed_bound": entry.knows_speed_bound,
+        "note": entry.explain(settings) if entry.explain else None,
     }
     d["text"] = _explain(summary, d)
     return d
@@ -142,7 +145,7 @@ def _explain(summary: dict, d: dict) -> str:
         parts.append(
             f"speed: {d['max_speed_mps']:.3g} m/s against the bound {d['speed_max_mps']:g} m/s, "
             f"over it for {d['over_speed_s']:.2f} s (this controller does not know the bound)"
-            if summary["controller"] == "pid"
+            if not d["knows_speed_bound"]
             else f"speed: {d['max_speed_mps']:.3g} m/s against the bound "
             f"{d['speed_max_mps']:g} m/s, over it for {d['over_speed_s']:.2f} s"
         )
@@ -158,23 +161,8 @@ def _explain(summary: dict, d: dict) -> str:
         parts.append(
             f"joint limits: never reached (max joint angle {d['max_joint_angle_deg']:.1f} deg)"
         )
-    if d["anti_windup"] is not None:
-        if d["anti_windup"] == "none":
-            parts.append(
-                "windup: no anti-windup, so the integrals kept growing while the command was "
-                "clipped and unwind only after the error changes sign (overshoot)"
-            )
-        elif d["anti_windup"] == "clamping":
-            parts.append(
-                "windup: clamping held the integrals while the command was clipped, so "
-                "what drove the platform was the saturated proportional-derivative action"
-            )
-        else:
-            parts.append(
-                "windup: back-calculation pulled the integrals back towards what U allows "
-                "while the command was clipped, so what drove the platform was the "
-                "saturated proportional-derivative action"
-            )
+    if d["note"]:
+        parts.append(d["note"])
     return "; ".join(parts) + "."
 
 
@@ -394,8 +382,9 @@ def _header_html(scenario: Scenario, runs: Sequence[ControllerRun], checks: dict
         held = [c for c in checks[r.kind].values() if c.ok is not None]
         passed = sum(bool(c.ok) for c in held)
         link = f'<a href="{html.escape(r.kind)}/report.html">full report</a>'
+        about = html.escape(controller_entry(r.kind).description)
         items.append(
-            f"<li><b>{html.escape(r.kind)}</b> {status_badge(r.summary.get('status'))} "
+            f"<li><b>{html.escape(r.kind)}</b> ({about}) {status_badge(r.summary.get('status'))} "
             f"{passed} of {len(held)} checks pass ({link})</li>"
         )
     return (

@@ -1,4 +1,4 @@
-"""`iap compare SCENARIO --controllers gmpc,geometric,pid`: one scenario, several controllers."""
+"""`iap compare SCENARIO --controllers gmpc,geometric,pid,lqr`: one scenario, many controllers."""
 
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ from iap.analysis.compare import (
     run_comparison,
 )
 from iap.cli.console import new_console
-from iap.control.registry import CONTROLLER_KINDS
+from iap.control.registry import CONTROLLER_KINDS, controller_entry
 from iap.errors import ScenarioError
 from iap.scenario.loader import load_with_options
 from iap.sim.runner import REPORT_FILE, check_out_dir, clear_run_files
@@ -81,8 +81,9 @@ def compare(
         table.add_row(label, *(cells[k] for k in kinds))
     out_console = new_console()
     out_console.print(table)
-    for r in runs:
-        out_console.print(f"[bold]{r.kind}[/bold]: {r.diagnosis['text']}")
+    for r in runs:  # what each controller is (its registry line), then what it did
+        about = controller_entry(r.kind).description
+        out_console.print(f"[bold]{r.kind}[/bold] ({about}): {r.diagnosis['text']}")
     files = "comparison.json" if no_plots else "comparison.json, report.html"
     console.print(f"wrote {out_dir}/{files} and one folder per controller")
 
