@@ -21,7 +21,7 @@ from iap.campaign.sampling import (
     parse_vary,
 )
 from iap.campaign.store import ResultStore
-from iap.errors import ScenarioError
+from iap.errors import CampaignError
 from iap.scenario.loader import load_scenario, with_overrides
 from iap.so3 import matrix_from_rotvec, tilt_rad
 
@@ -65,23 +65,24 @@ def test_sampled_ranges_and_mismatch():
 @pytest.mark.parametrize(
     "spec, match",
     [
-        ("mass_scale", "--vary"),
-        ("mass_scale=uniform(1)", "--vary mass_scale"),
-        ("mass_scale=normal(1,-2)", "--vary mass_scale"),
-        ("mass_scale=gamma(1,2)", "--vary mass_scale"),
-        ("x=const(1,2)", "--vary x"),
+        ("mass_scale", "vary"),
+        ("mass_scale=uniform(1)", "vary.mass_scale"),
+        ("mass_scale=normal(1,-2)", "vary.mass_scale"),
+        ("mass_scale=gamma(1,2)", "vary.mass_scale"),
+        ("x=const(1,2)", "vary.x"),
     ],
 )
 def test_bad_vary_specs_name_the_field(spec, match):
-    with pytest.raises(ScenarioError, match=match):
+    with pytest.raises(CampaignError, match=re.escape(f"field '{match}'")) as err:
         parse_vary([spec])
+    assert err.value.field == match
 
 
 def test_vary_fields_are_checked_against_the_scenario():
     sc = load_scenario("paper-flight")
     check_fields(sc, {"sub_uav[1].thrust_max_n": "uniform(30,35)", "mass_scale": "const(1)"})
     for bad in ("limits.nope", "limits", "sub_uav[9].mass_kg"):
-        with pytest.raises(ScenarioError, match=re.escape(f"--vary {bad}")):
+        with pytest.raises(CampaignError, match=re.escape(f"'vary.{bad}'")):
             check_fields(sc, {bad: "uniform(0,1)"})
     assert parse_distribution("f", "choice(pid, 2, true)").args == ("pid", 2, True)
 
@@ -214,7 +215,7 @@ def test_resume_after_the_campaign_is_killed_mid_way(tmp_path):
         text=True,
         timeout=120,
     )
-    assert bad.returncode == 2 and "field '--resume'" in bad.stderr
+    assert bad.returncode == 2 and "option '--resume'" in bad.stderr
 
 
 def test_resume_moves_a_damaged_part_aside_and_reruns_its_runs(tmp_path, capsys):
@@ -228,7 +229,7 @@ def test_resume_moves_a_damaged_part_aside_and_reruns_its_runs(tmp_path, capsys)
     damaged = parts[1]
     lost = store._read(damaged, columns=["index"]).column("index").to_pylist()
     damaged.write_bytes(damaged.read_bytes()[:100])  # truncated (a full disk, a cut copy)
-    with pytest.raises(ScenarioError, match=re.escape(str(damaged))):  # named, not ArrowInvalid
+    with pytest.raises(CampaignError, match=re.escape(str(damaged))):  # named, not ArrowInvalid
         load_rows(camp.dir)
     out = run_campaign(camp, n_workers=1)
     moved = camp.dir / "results" / "damaged" / damaged.name
@@ -248,3 +249,14 @@ def test_resume_moves_a_damaged_part_aside_and_reruns_its_runs(tmp_path, capsys)
     err = capsys.readouterr().err.strip()
     assert err.startswith(f"error: {camp.dir / 'campaign.json'}: field '(file)'"), err
     assert "JSONDecodeError" in err and len(err.splitlines()) == 1
+
+
+def test_the_cli_names_the_option_that_set_a_bad_campaign_setting(capsys):
+    """Library errors name the setting (vary.FIELD); the CLI names the option."""
+    from iap.cli.app import main
+
+    assert main(["campaign", "paper-flight", "--runs", "2", "--vary", "mass_scale=gamma(1)"]) == 2
+    err = capsys.readouterr().err
+    assert "option '--vary mass_scale'" in err and len(err.strip().splitlines()) == 1
+    assert main(["campaign", "paper-flight", "--runs", "2", "--randomize", "nope"]) == 2
+    assert "option '--randomize'" in capsys.readouterr().err

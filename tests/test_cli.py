@@ -245,7 +245,7 @@ def test_export_refuses_an_existing_file_unless_force(tmp_path, capsys):
     target.write_text("# my edits\n")
     assert main(["scenarios", "--export", "paper-flight", "--to", str(target)]) == 2
     err = capsys.readouterr().err
-    assert "field '--to'" in err and "--force" in err and len(err.strip().splitlines()) == 1
+    assert "option '--to'" in err and "--force" in err and len(err.strip().splitlines()) == 1
     assert target.read_text() == "# my edits\n"
     assert main(["scenarios", "--export", "paper-flight", "--to", str(target), "--force"]) == 0
     assert target.read_text() == builtin_text("paper-flight")

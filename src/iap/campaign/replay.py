@@ -18,7 +18,7 @@ from typing import Any
 from iap.campaign.report import load_rows
 from iap.campaign.runner import SOLVER_PREFIX, code_fingerprint, flatten_summary, load_campaign
 from iap.campaign.sampling import build_run
-from iap.errors import ScenarioError
+from iap.errors import CampaignError
 from iap.sim.runner import run_to_dir
 
 WALL_CLOCK_FIELDS = {"wall_time_s", "realtime_factor"}
@@ -51,7 +51,7 @@ class Replay:
 def replay_run(campaign_dir: Path, index: int, out_dir: Path, *, plots: bool = True) -> Replay:
     camp = load_campaign(campaign_dir)
     if not 0 <= index < camp.n_runs:
-        raise ScenarioError("--index", f"a run index in 0 .. {camp.n_runs - 1}", index)
+        raise CampaignError("index", f"a run index in 0 .. {camp.n_runs - 1}", index)
     setup = build_run(camp.spec, index)
     summary = run_to_dir(
         setup.scenario, out_dir, plots=plots, controller_scenario=setup.controller_scenario

@@ -33,7 +33,7 @@ from typing import Any
 
 from iap.campaign.sampling import CampaignSpec, build_run, initial_errors, sample_params
 from iap.campaign.store import ResultStore
-from iap.errors import ScenarioError
+from iap.errors import CampaignError
 
 CAMPAIGN_FILE = "campaign.json"
 FORMAT_VERSION = 1
@@ -133,7 +133,7 @@ class Campaign:
 def load_campaign(campaign_dir: Path) -> Campaign:
     path = Path(campaign_dir) / CAMPAIGN_FILE
     if not path.is_file():
-        raise ScenarioError("--from-campaign", f"a campaign folder with {CAMPAIGN_FILE}", str(path))
+        raise CampaignError("folder", f"a campaign folder with {CAMPAIGN_FILE}", str(path))
     try:
         d = json.loads(path.read_text(encoding="utf-8"))
         return Campaign(
@@ -145,7 +145,7 @@ def load_campaign(campaign_dir: Path) -> Campaign:
             d.get("code", ""),
         )
     except (ValueError, KeyError, TypeError, AttributeError, OSError) as err:  # damaged
-        raise ScenarioError(
+        raise CampaignError(
             "(file)",
             f"a {CAMPAIGN_FILE} as `iap campaign` writes it (damaged or edited; the results "
             "are untouched: restore the file, or start a new campaign folder)",
@@ -163,13 +163,13 @@ def prepare(campaign_dir: Path, spec: CampaignSpec, n_runs: int, resume: bool) -
     path = campaign_dir / CAMPAIGN_FILE
     if path.is_file():
         if not resume:
-            raise ScenarioError(
-                "--out", "a new folder (or --resume to continue the campaign in it)", str(path)
+            raise CampaignError(
+                "folder", "a new folder (or --resume to continue the campaign in it)", str(path)
             )
         old = load_campaign(campaign_dir)
         if old.spec.to_json() != spec.to_json():
-            raise ScenarioError(
-                "--resume",
+            raise CampaignError(
+                "resume",
                 "the same scenario, controller, --seed, --randomize and --vary as the "
                 f"campaign in {campaign_dir}",
                 "different settings",
@@ -216,8 +216,8 @@ def _client(scheduler: str | None, n_workers: int | None):
         try:
             return Client(scheduler, timeout="15s"), None
         except (OSError, TimeoutError) as exc:
-            raise ScenarioError(
-                "--scheduler", "the address of a reachable Dask scheduler", scheduler
+            raise CampaignError(
+                "scheduler", "the address of a reachable Dask scheduler", scheduler
             ) from exc
     cluster = LocalCluster(
         n_workers=n_workers or os.cpu_count() or 1,

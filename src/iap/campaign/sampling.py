@@ -46,7 +46,7 @@ from typing import Any
 
 import numpy as np
 
-from iap.errors import ScenarioError
+from iap.errors import CampaignError
 from iap.scenario.loader import validate_scenario
 from iap.scenario.schema import Scenario
 from iap.so3 import attitude_error_angle_rad, matrix_from_rotvec
@@ -100,30 +100,30 @@ def _atom(text: str) -> float | bool | str:
 
 
 def parse_distribution(field: str, text: str) -> Distribution:
-    """Parse one distribution; a bad one raises ScenarioError naming ``--vary FIELD``."""
-    where = f"--vary {field}"
+    """Parse one distribution; a bad one raises CampaignError at ``vary.FIELD``."""
+    where = f"vary.{field}"
     m = _DIST_RE.match(text)
     if not m:
-        raise ScenarioError(where, _USAGE, text)
+        raise CampaignError(where, _USAGE, text)
     kind, body = m.group(1), m.group(2)
     items = [s for s in (p.strip() for p in body.split(",")) if s]
     if kind in ("uniform", "normal"):
         try:
             a, b = (float(x) for x in items)
         except ValueError:
-            raise ScenarioError(where, f"{kind}(number, number)", text) from None
+            raise CampaignError(where, f"{kind}(number, number)", text) from None
         if not (math.isfinite(a) and math.isfinite(b)):
-            raise ScenarioError(where, f"{kind}() of finite numbers", text)
+            raise CampaignError(where, f"{kind}() of finite numbers", text)
         if kind == "uniform" and a > b:
-            raise ScenarioError(where, "uniform(a, b) with a <= b", text)
+            raise CampaignError(where, "uniform(a, b) with a <= b", text)
         if kind == "normal" and b < 0:
-            raise ScenarioError(where, "normal(mu, sigma) with sigma >= 0", text)
+            raise CampaignError(where, "normal(mu, sigma) with sigma >= 0", text)
         return Distribution(kind, (a, b), text.strip())
     values = tuple(_atom(x) for x in items)
     if kind == "const" and len(values) != 1:
-        raise ScenarioError(where, "const(one value)", text)
+        raise CampaignError(where, "const(one value)", text)
     if kind == "choice" and not values:
-        raise ScenarioError(where, "choice(at least one value)", text)
+        raise CampaignError(where, "choice(at least one value)", text)
     return Distribution(kind, values, text.strip())
 
 
@@ -134,9 +134,9 @@ def parse_vary(specs: list[str]) -> dict[str, str]:
         field, sep, dist = spec.partition("=")
         field = field.strip()
         if not sep or not field:
-            raise ScenarioError("--vary", f"FIELD=DISTRIBUTION with DISTRIBUTION {_USAGE}", spec)
+            raise CampaignError("vary", f"FIELD=DISTRIBUTION with DISTRIBUTION {_USAGE}", spec)
         if field in out:
-            raise ScenarioError(f"--vary {field}", "each field at most once", spec)
+            raise CampaignError(f"vary.{field}", "each field at most once", spec)
         parse_distribution(field, dist)
         out[field] = dist.strip()
     return out
@@ -197,7 +197,7 @@ def parse_groups(text: str) -> tuple[str, ...]:
     groups = tuple(g.strip() for g in text.split(",") if g.strip() and g.strip() != "none")
     bad = [g for g in groups if g not in GROUPS]
     if bad:
-        raise ScenarioError("--randomize", f"comma-separated groups from {list(GROUPS)}", text)
+        raise CampaignError("randomize", f"comma-separated groups from {list(GROUPS)}", text)
     return groups
 
 
@@ -211,7 +211,7 @@ def _path_keys(path: str) -> list[str | int]:
     for part in path.split("."):
         m = _PATH_PART.match(part)
         if not m:
-            raise ScenarioError(f"--vary {path}", "a dotted scenario path like a.b[0].c", path)
+            raise CampaignError(f"vary.{path}", "a dotted scenario path like a.b[0].c", path)
         keys.append(m.group(1))
         keys += [int(i) for i in re.findall(r"\[(\d+)\]", m.group(2))]
     return keys
@@ -224,8 +224,8 @@ def _get(data: Any, keys: list[str | int], path: str) -> Any:
             isinstance(k, int) and isinstance(node, list | tuple) and k < len(node)
         )
         if not ok:
-            raise ScenarioError(
-                f"--vary {path}",
+            raise CampaignError(
+                f"vary.{path}",
                 f"a named campaign parameter ({', '.join(PARAMETERS)}) or a scenario field",
                 path,
             )
@@ -257,8 +257,8 @@ def check_fields(base: Scenario, vary: dict[str, str]) -> None:
             continue
         value = _get(data, _path_keys(field), field)
         if isinstance(value, dict | list):
-            raise ScenarioError(
-                f"--vary {field}", "a scalar field (a number, a word or true/false)", field
+            raise CampaignError(
+                f"vary.{field}", "a scalar field (a number, a word or true/false)", field
             )
 
 

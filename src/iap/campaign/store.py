@@ -19,7 +19,7 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from iap.errors import ScenarioError
+from iap.errors import CampaignError
 
 RESULTS_DIR = "results"
 DAMAGED_DIR = "damaged"  # inside results/: parts moved aside (never read again)
@@ -77,7 +77,7 @@ class ResultStore:
         try:
             return pq.read_table(path, **kw)
         except (pa.ArrowException, OSError) as err:
-            raise ScenarioError(
+            raise CampaignError(
                 "(file)",
                 "a readable Parquet part (`iap campaign ... --resume` moves damaged parts "
                 "aside and reruns their runs)",

@@ -17,6 +17,7 @@ import typer
 from rich.table import Table
 
 from iap.cli.console import new_console, sim_progress
+from iap.cli.errors import OptionError
 from iap.cli.options import CONTROLLER_HELP
 from iap.control.registry import CONTROLLER_KINDS
 from iap.errors import ScenarioError
@@ -53,9 +54,9 @@ def bus(
     from iap.scenario.schema import BusConfig
 
     if not (math.isfinite(duration) and 0.0 < duration <= MAX_DURATION_S):
-        raise ScenarioError("--duration", f"a time in s, > 0 and <= {MAX_DURATION_S:g}", duration)
+        raise OptionError("--duration", f"a time in s, > 0 and <= {MAX_DURATION_S:g}", duration)
     if json_out is not None and json_out.is_dir():
-        raise ScenarioError("--json", "a file to write (it is a folder)", str(json_out))
+        raise OptionError("--json", "a file to write (it is a folder)", str(json_out))
     sc = load_scenario(scenario)
     bus_data = (sc.bus or BusConfig()).model_dump()
     for key, value in (

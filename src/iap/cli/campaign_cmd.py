@@ -10,8 +10,8 @@ from rich.table import Table
 
 from iap.campaign.sampling import CampaignSpec, check_fields, parse_groups, parse_vary
 from iap.cli.console import new_console
+from iap.cli.errors import OptionError, options
 from iap.cli.options import CONTROLLER_HELP
-from iap.errors import ScenarioError
 from iap.scenario.loader import load_with_options
 from iap.sim.runner import check_out_dir
 
@@ -19,6 +19,17 @@ from iap.sim.runner import check_out_dir
 MAX_RUNS = 1_000_000
 
 
+#: Campaign settings -> the option that sets them (library errors name the setting).
+CAMPAIGN_OPTIONS = {
+    "vary": "--vary",
+    "randomize": "--randomize",
+    "folder": "--out",
+    "resume": "--resume",
+    "scheduler": "--scheduler",
+}
+
+
+@options(CAMPAIGN_OPTIONS)
 def campaign(
     scenario: str = typer.Argument(..., help="Built-in scenario name or a TOML file."),
     runs: int = typer.Option(..., "--runs", help="Number of runs (indices 0 .. N-1)."),
@@ -53,11 +64,11 @@ def campaign(
     from iap.campaign.runner import prepare, run_campaign
 
     if not 1 <= runs <= MAX_RUNS:
-        raise ScenarioError("--runs", f"a number of runs in 1 .. {MAX_RUNS}", runs)
+        raise OptionError("--runs", f"a number of runs in 1 .. {MAX_RUNS}", runs)
     if seed < 0:
-        raise ScenarioError("--seed", "a non-negative integer", seed)
+        raise OptionError("--seed", "a non-negative integer", seed)
     if workers is not None and workers < 1:
-        raise ScenarioError("--workers", "at least 1 worker", workers)
+        raise OptionError("--workers", "at least 1 worker", workers)
     sc = load_with_options(scenario, controller=controller, duration_s=duration)
     vary_specs = parse_vary(vary)
     check_fields(sc, vary_specs)

@@ -10,6 +10,7 @@ from rich.console import Console
 from rich.table import Table
 
 from iap.cli.console import new_console
+from iap.cli.errors import OptionError
 from iap.errors import IapError, ScenarioError
 from iap.model.platform import PlatformModel
 from iap.model.wrench_set import WrenchBounds
@@ -73,7 +74,7 @@ def check(
     from iap.model.capability import check_wrench_capability
 
     if not SAMPLES_MIN <= samples <= SAMPLES_MAX:
-        raise ScenarioError("--samples", f"an integer in {SAMPLES_MIN} .. {SAMPLES_MAX}", samples)
+        raise OptionError("--samples", f"an integer in {SAMPLES_MIN} .. {SAMPLES_MAX}", samples)
     sc = load_scenario(scenario)
     warnings = scenario_warnings(sc)
     model = PlatformModel.from_scenario(sc)

@@ -7,9 +7,10 @@ from pathlib import Path
 import typer
 
 from iap.cli.console import new_console
-from iap.errors import ScenarioError
+from iap.cli.errors import OptionError, options
 
 
+@options({"folder": "--from-campaign", "index": "--index"})
 def replay(
     scenario: str | None,
     campaign_dir: Path | None,
@@ -22,9 +23,9 @@ def replay(
     from iap.cli.run_cmd import print_outcome
 
     if campaign_dir is None or index is None:
-        raise ScenarioError("--from-campaign/--index", "both options together", "only one")
+        raise OptionError("--from-campaign/--index", "both options together", "only one")
     if scenario is not None:
-        raise ScenarioError(
+        raise OptionError(
             "SCENARIO", "no scenario with --from-campaign (it is stored there)", scenario
         )
     from iap.campaign.runner import load_campaign

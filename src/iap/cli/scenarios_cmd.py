@@ -8,7 +8,7 @@ import typer
 from rich.table import Table
 
 from iap.cli.console import new_console
-from iap.errors import ScenarioError
+from iap.cli.errors import OptionError
 from iap.scenario.loader import builtin_names, builtin_text, load_scenario
 
 
@@ -23,9 +23,9 @@ def scenarios(
         text = builtin_text(export)
         path = to or Path(f"{export}.toml")
         if path.is_dir():
-            raise ScenarioError("--to", "a file to write (it is a folder)", str(path))
+            raise OptionError("--to", "a file to write (it is a folder)", str(path))
         if path.exists() and not force:  # maybe edited: never overwritten silently
-            raise ScenarioError("--to", "a file that does not exist yet (or --force)", str(path))
+            raise OptionError("--to", "a file that does not exist yet (or --force)", str(path))
         path.write_text(text)
         console.print(f"wrote {path}")
         return
