@@ -261,7 +261,7 @@ def test_an_out_folder_holds_only_the_current_run(tmp_path, capsys):
     # another controller into the same folder: refused, nothing touched
     assert main(["run", "paper-flight", "--controller", "pid", *short, "--no-plots"]) == 2
     err = capsys.readouterr().err
-    assert "field '--out'" in err and "paper-flight [geometric]" in err and "--force" in err
+    assert "option '--out'" in err and "paper-flight [geometric]" in err and "--force" in err
     assert json.loads((out / "summary.json").read_text())["controller"] == "geometric"
     # with --force: the old run's files are gone (report, figures, mcap), others stay
     pid = ["run", "paper-flight", "--controller", "pid", *short, "--no-plots"]
@@ -360,4 +360,4 @@ def test_compare_folder_holds_only_the_current_comparison(tmp_path, capsys):
     assert not (tmp_path / "c" / "pid" / "summary.json").exists()
     capsys.readouterr()
     assert main(["compare", "paper-sim", "--duration", "0.3", "--out", out, "--no-plots"]) == 2
-    assert "field '--out'" in capsys.readouterr().err
+    assert "option '--out'" in capsys.readouterr().err

@@ -73,7 +73,9 @@ def test_every_outer_step_reaches_its_px4_with_the_loops_attitude_command(endpoi
         assert st["px4_armed"] and st["px4_offboard"] and st["heartbeat_losses"] == 0
         assert st["attitude_error_mean_deg"] is not None
     saved = json.loads((tmp_path / "px4_bridge.json").read_text())
-    assert saved["links"][0]["setpoints_sent"] == 101 and saved["final"]["target_source"] == "scenario"
+    assert (
+        saved["links"][0]["setpoints_sent"] == 101 and saved["final"]["target_source"] == "scenario"
+    )
 
 
 def test_endpoint_tracks_a_held_setpoint_and_the_bridge_measures_it(endpoints):
@@ -81,6 +83,7 @@ def test_endpoint_tracks_a_held_setpoint_and_the_bridge_measures_it(endpoints):
     ep = endpoints[0]
     R = exp_so3(np.array([0.3, 0.0, 0.5]))
     with Px4Bridge([LinkSpec(f"udpout:127.0.0.1:{ep.port}", 1)], [ThrustMap(35.0)]) as br:
+
         def settled():
             br.send(R[None], np.array([15.0]))
             st = br.stats()[0]
@@ -141,8 +144,19 @@ def test_signed_run_and_a_gcs_target_in_real_time(tmp_path):
 def test_cli_px4_bridge_runs_and_reports(endpoints, tmp_path, capsys):
     links = ",".join(f"udpout:127.0.0.1:{ep.port}" for ep in endpoints)
     code = main(
-        ["px4-bridge", "paper-flight", "--links", links, "--no-realtime", "--duration", "1",
-         "--hover-throttle", "0.5", "--out", str(tmp_path)]
+        [
+            "px4-bridge",
+            "paper-flight",
+            "--links",
+            links,
+            "--no-realtime",
+            "--duration",
+            "1",
+            "--hover-throttle",
+            "0.5",
+            "--out",
+            str(tmp_path),
+        ]
     )
     out = capsys.readouterr()
     assert code == 0, out.err
@@ -159,18 +173,57 @@ def test_cli_px4_bridge_runs_and_reports(endpoints, tmp_path, capsys):
         (["--links", "udpout:127.0.0.1:14540"], "option '--links': expected 3 links"),
         (["--links", "udpout:localhost,b,c"], "option '--links[0]': expected HOST:PORT"),
         (["--links", "a:1,b:2,c:3"], "option '--links[0]': expected udpin:HOST:PORT"),
-        (["--links", "udpout:127.0.0.1:1,udpout:127.0.0.1:2,udpout:127.0.0.1:3",
-          "--sysids", "1,2"], "option '--sysids': expected 3 comma-separated integers"),
-        (["--links", "udpout:127.0.0.1:1,udpout:127.0.0.1:2,udpout:127.0.0.1:3",
-          "--signing", "require"], "option '--signing-key': expected 1 key or 3 keys"),
-        (["--links", "udpout:127.0.0.1:1,udpout:127.0.0.1:2,udpout:127.0.0.1:3",
-          "--signing", "require", "--signing-key", "abc"], "expected 64 hex digits"),
-        (["--links", "udpout:127.0.0.1:1,udpout:127.0.0.1:2,udpout:127.0.0.1:3",
-          "--signing", "maybe"], "option '--signing': expected one of"),
-        (["--links", "udpout:127.0.0.1:1,udpout:127.0.0.1:2,udpout:127.0.0.1:3",
-          "--hover-throttle", "0.95"], "option '--hover-throttle'"),
-        (["--links", "udpout:127.0.0.1:1,udpout:127.0.0.1:2,udpout:127.0.0.1:3",
-          "--speed", "0"], "option '--speed'"),
+        (
+            [
+                "--links",
+                "udpout:127.0.0.1:1,udpout:127.0.0.1:2,udpout:127.0.0.1:3",
+                "--sysids",
+                "1,2",
+            ],
+            "option '--sysids': expected 3 comma-separated integers",
+        ),
+        (
+            [
+                "--links",
+                "udpout:127.0.0.1:1,udpout:127.0.0.1:2,udpout:127.0.0.1:3",
+                "--signing",
+                "require",
+            ],
+            "option '--signing-key': expected 1 key or 3 keys",
+        ),
+        (
+            [
+                "--links",
+                "udpout:127.0.0.1:1,udpout:127.0.0.1:2,udpout:127.0.0.1:3",
+                "--signing",
+                "require",
+                "--signing-key",
+                "abc",
+            ],
+            "expected 64 hex digits",
+        ),
+        (
+            [
+                "--links",
+                "udpout:127.0.0.1:1,udpout:127.0.0.1:2,udpout:127.0.0.1:3",
+                "--signing",
+                "maybe",
+            ],
+            "option '--signing': expected one of",
+        ),
+        (
+            [
+                "--links",
+                "udpout:127.0.0.1:1,udpout:127.0.0.1:2,udpout:127.0.0.1:3",
+                "--hover-throttle",
+                "0.95",
+            ],
+            "option '--hover-throttle'",
+        ),
+        (
+            ["--links", "udpout:127.0.0.1:1,udpout:127.0.0.1:2,udpout:127.0.0.1:3", "--speed", "0"],
+            "option '--speed'",
+        ),
     ],
 )
 def test_cli_px4_bridge_bad_input_is_one_line(args, message, capsys):
@@ -193,20 +246,43 @@ def test_cli_gcs_send_gets_the_echo(capsys):
     th = threading.Thread(target=serve, daemon=True)
     th.start()
     try:
-        code = main(["gcs-send", f"udpout:127.0.0.1:{src.port}", "--position", "1,2,-3",
-                     "--yaw-deg", "45", "--wait-ack", "5"])
+        code = main(
+            [
+                "gcs-send",
+                f"udpout:127.0.0.1:{src.port}",
+                "--position",
+                "1,2,-3",
+                "--yaw-deg",
+                "45",
+                "--wait-ack",
+                "5",
+            ]
+        )
         out = capsys.readouterr().out
         assert code == 0 and "x=1.000 y=2.000 z=-3.000 m, yaw=45.00 deg" in out
-        code = main(["gcs-send", f"udpout:127.0.0.1:{src.port}", "--sticks", "0,0,500,0",
-                     "--for", "0.1", "--wait-ack", "5"])
+        code = main(
+            [
+                "gcs-send",
+                f"udpout:127.0.0.1:{src.port}",
+                "--sticks",
+                "0,0,500,0",
+                "--for",
+                "0.1",
+                "--wait-ack",
+                "5",
+            ]
+        )
         assert code == 0 and src.counts["manual_controls"] >= 1
     finally:
         stop.set()
         th.join()
         src.close()
     assert src.p_mp_m == pytest.approx([1.0, 2.0, -3.0])
-    assert np.allclose(src.R_target, matrix_from_quat_wxyz(
-        [math.cos(math.pi / 8), 0.0, 0.0, math.sin(math.pi / 8)]), atol=1e-6)
+    assert np.allclose(
+        src.R_target,
+        matrix_from_quat_wxyz([math.cos(math.pi / 8), 0.0, 0.0, math.sin(math.pi / 8)]),
+        atol=1e-6,
+    )
 
 
 @pytest.mark.parametrize(
@@ -235,14 +311,25 @@ def test_serial_links_take_their_baud_rate_and_a_missing_device_is_one_line(caps
     from iap.px4.mavlink import Px4Error, check_url, open_link
 
     assert _split_links(["/dev/ttyTHS1,921600,/dev/ttyUSB0", "udpout:127.0.0.1:5"]) == [
-        "/dev/ttyTHS1,921600", "/dev/ttyUSB0", "udpout:127.0.0.1:5"]
+        "/dev/ttyTHS1,921600",
+        "/dev/ttyUSB0",
+        "udpout:127.0.0.1:5",
+    ]
     assert check_url("/dev/ttyUSB0,57600", "x") == "/dev/ttyUSB0,57600"
     with pytest.raises(Px4Error, match="integer baud rate"):
         check_url("/dev/ttyUSB0,fast", "x")
-    with pytest.raises(Px4Error, match=r"option '--links\[1\]': expected a link that can be opened"):
-        open_link("/dev/ttyIAP-NO-SUCH-DEVICE", 200, 191, field="--links[1]")
-    code = main(["px4-bridge", "paper-flight", "--links",
-                 "udpout:127.0.0.1:9,/dev/ttyIAP-NO-SUCH-DEVICE,57600,udpout:127.0.0.1:9",
-                 "--duration", "0.1", "--no-realtime"])
+    with pytest.raises(Px4Error, match=r"field 'links\[1\]': expected a link that can be opened"):
+        open_link("/dev/ttyIAP-NO-SUCH-DEVICE", 200, 191, field="links[1]")
+    code = main(
+        [
+            "px4-bridge",
+            "paper-flight",
+            "--links",
+            "udpout:127.0.0.1:9,/dev/ttyIAP-NO-SUCH-DEVICE,57600,udpout:127.0.0.1:9",
+            "--duration",
+            "0.1",
+            "--no-realtime",
+        ]
+    )
     err = capsys.readouterr().err
     assert code == 2 and "error: option '--links[1]': expected a link that can be opened" in err

@@ -50,9 +50,11 @@ def test_hover_point_calibration_passes_through_origin_hover_and_max():
 
 def test_hover_point_that_needs_a_non_monotone_map_is_rejected():
     sub = load_scenario("paper-flight").sub_uav[0]  # weight / T_max = 0.443
-    with pytest.raises(Px4Error, match=r"--hover-throttle.*monotone.*t_h in \[0\.254, 0\.665\], got '0\.9"):
+    with pytest.raises(
+        Px4Error, match=r"hover_throttle.*monotone.*t_h in \[0\.254, 0\.665\], got '0\.9"
+    ):
         ThrustMap.from_spec(sub, 9.81, hover_throttle=0.9)
-    with pytest.raises(Px4Error, match=r"--hover-throttle.*\(0, 1\)"):
+    with pytest.raises(Px4Error, match=r"hover_throttle.*\(0, 1\)"):
         ThrustMap.from_spec(sub, 9.81, hover_throttle=1.2)
 
 

@@ -175,7 +175,7 @@ def test_an_out_path_that_is_a_file_or_under_one_is_named(tmp_path, capsys):
         args = ["run", "paper-flight", "--controller", "geometric", "--out", str(out)]
         assert main([*args, "--duration", "0.1", "--no-plots"]) == 2
         err = one_error_line(capsys)
-        assert "field '--out'" in err and str(out) in err, err
+        assert "option '--out'" in err and str(out) in err, err
 
 
 def run_short(tmp_path, capsys, text: str, duration: str = "0.3", plots: bool = False):

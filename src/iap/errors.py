@@ -71,6 +71,10 @@ class ModelError(ScenarioError):
     """The platform described cannot be built into a valid model (e.g. rank of B < 6)."""
 
 
+class OutputError(FieldError):
+    """An output folder or file cannot be written where asked (``out_dir``, ...)."""
+
+
 class CampaignError(FieldError):
     """A campaign's settings (``vary.<field>``, ``randomize``, ``index``, ...), its folder
     or its stored results are not what was expected."""

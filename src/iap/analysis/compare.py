@@ -26,7 +26,7 @@ from matplotlib.figure import Figure
 from iap.analysis.metrics import position_error_m, trajectory_attitude_error_deg
 from iap.analysis.plots import load_trajectory
 from iap.control.registry import CONTROLLER_KINDS, controller_entry
-from iap.errors import ScenarioError
+from iap.errors import FieldError
 from iap.scenario.loader import with_overrides
 from iap.scenario.schema import Scenario
 from iap.sim.runner import run_to_dir
@@ -53,8 +53,8 @@ def parse_controllers(text: str) -> list[str]:
     kinds = [k.strip() for k in text.split(",") if k.strip()]
     bad = [k for k in kinds if k not in CONTROLLER_KINDS]
     if not kinds or bad or len(set(kinds)) != len(kinds):
-        raise ScenarioError(
-            "--controllers",
+        raise FieldError(
+            "controllers",
             f"distinct comma-separated kinds from {list(CONTROLLER_KINDS)}",
             text,
         )

@@ -39,7 +39,13 @@ import warnings
 import casadi as ca
 import numpy as np
 
-from iap.control.base import ControlOutput, OuterController, PlatformState, Reference
+from iap.control.base import (
+    ControlOutput,
+    HoverTrim,
+    OuterController,
+    PlatformState,
+    Reference,
+)
 from iap.control.gmpc.plan import PlanLimits, terminal_sets
 from iap.control.gmpc.polytope import ball_polytope, disc_polygon
 from iap.control.gmpc.problem import (
@@ -53,7 +59,6 @@ from iap.control.gmpc.problem import (
 )
 from iap.control.solver_stats import solve_time_stats
 from iap.errors import ScenarioError
-from iap.so3 import E3
 
 
 class DoMpcController(OuterController):
@@ -169,9 +174,11 @@ class DoMpcController(OuterController):
         self._mpc = mpc
         self.build_time_s = time.perf_counter() - t0
 
-    def reset(self) -> None:
+    def reset(self, trim: HoverTrim | None = None) -> None:
+        """``trim``: the previous input starts at the held command (no estimator here)."""
         self._first, self._ref_key = True, None
-        self._u_prev = np.concatenate([-self.m * self.g * E3, np.zeros(3)])  # (F world, tau)
+        trim = trim or HoverTrim.nominal(self.m, self.g)
+        self._u_prev = trim.as_input()  # (F world, tau body)
         self._times: list[float] = []
         self._failures = 0
 

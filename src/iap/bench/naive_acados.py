@@ -42,7 +42,13 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
-from iap.control.base import ControlOutput, OuterController, PlatformState, Reference
+from iap.control.base import (
+    ControlOutput,
+    HoverTrim,
+    OuterController,
+    PlatformState,
+    Reference,
+)
 from iap.control.gmpc.acados_env import acados_template
 from iap.control.gmpc.acados_solver import load_or_build
 from iap.control.gmpc.plan import PlanLimits, terminal_sets
@@ -57,7 +63,6 @@ from iap.control.gmpc.problem import (
 )
 from iap.control.solver_stats import solve_time_stats
 from iap.errors import ScenarioError
-from iap.so3 import E3
 
 _BIG = 1e6  # finite upper bounds of one-sided h (huge ones slow HPIPM down)
 
@@ -202,9 +207,11 @@ class NaiveAcadosMpc(OuterController):
         for f in ("zl", "zu", "Zl", "Zu"):
             s.cost_set(N, f, np.concatenate([[wt, wt], ws * np.ones(2 + n_obs)]))
 
-    def reset(self) -> None:
+    def reset(self, trim: HoverTrim | None = None) -> None:
+        """``trim``: the previous input starts at the held command (no estimator here)."""
         self._first, self._ref_key = True, None
-        self._u_prev = np.concatenate([-self.m * self.g * E3, np.zeros(3)])  # (F world, tau)
+        trim = trim or HoverTrim.nominal(self.m, self.g)
+        self._u_prev = trim.as_input()  # (F world, tau body)
         self._times: list[float] = []
         self._failures = 0
 

@@ -26,6 +26,7 @@ CAMPAIGN_OPTIONS = {
     "folder": "--out",
     "resume": "--resume",
     "scheduler": "--scheduler",
+    "out_dir": "--out",
 }
 
 

@@ -23,12 +23,13 @@ from iap.analysis.compare import (
     run_comparison,
 )
 from iap.cli.console import new_console
+from iap.cli.errors import OptionError, options
 from iap.control.registry import CONTROLLER_KINDS, controller_entry
-from iap.errors import ScenarioError
 from iap.scenario.loader import load_with_options
 from iap.sim.runner import REPORT_FILE, check_out_dir, clear_run_files
 
 
+@options({"out_dir": "--out", "controllers": "--controllers"})
 def compare(
     scenario: str = typer.Argument(..., help="Built-in scenario name or a TOML file."),
     controllers: str = typer.Option(
@@ -100,7 +101,7 @@ def _clear_previous(out_dir: Path, name: str, force: bool) -> None:
     except (OSError, ValueError, AttributeError):
         previous = None
     if previous != name and not force:
-        raise ScenarioError(
+        raise OptionError(
             "--out",
             "a folder without another comparison (add --force to replace it)",
             f"{out_dir} (a comparison of {previous or 'an unreadable comparison.json'})",

@@ -14,6 +14,7 @@ import typer
 from rich.table import Table
 
 from iap.cli.console import new_console, sim_progress
+from iap.cli.errors import OptionError, options
 from iap.cli.options import CONTROLLER_HELP
 from iap.scenario.loader import load_with_options
 
@@ -38,41 +39,41 @@ def _split_links(values: list[str] | None) -> list[str]:
 
 
 def _ints(text: str | None, n: int, field: str, default: list[int]) -> list[int]:
-    from iap.px4.mavlink import Px4Error
 
     if text is None:
         return default
     items = [s.strip() for s in text.split(",")]
     if len(items) != n or not all(s.isdigit() for s in items):
-        raise Px4Error(field, f"{n} comma-separated integers (one per link)", text)
+        raise OptionError(field, f"{n} comma-separated integers (one per link)", text)
     return [int(s) for s in items]
 
 
 def _floats(text: str, n: int, field: str) -> list[float]:
-    from iap.px4.mavlink import Px4Error
 
     try:
         vals = [float(s) for s in text.split(",")]
     except ValueError:
         vals = []
     if len(vals) != n or not all(math.isfinite(v) for v in vals):
-        raise Px4Error(field, f"{n} comma-separated finite numbers", text)
+        raise OptionError(field, f"{n} comma-separated finite numbers", text)
     return vals
 
 
 def _signings(mode: str, keys: list[str] | None, n: int, field: str = "--signing-key"):
     """One Signing per link (or None each) from the mode and 1 or n keys."""
-    from iap.px4.mavlink import SIGNING_MODES, Px4Error, Signing, parse_signing_key
+    from iap.px4.mavlink import SIGNING_MODES, Signing, parse_signing_key
 
     if mode not in SIGNING_MODES:
-        raise Px4Error("--signing", f"one of {SIGNING_MODES}", mode)
+        raise OptionError("--signing", f"one of {SIGNING_MODES}", mode)
     items = _split(keys)
     if mode == "off":
         if items:
-            raise Px4Error("--signing", "'sign' or 'require' when a key is given", mode)
+            raise OptionError("--signing", "'sign' or 'require' when a key is given", mode)
         return [None] * n
     if len(items) not in (1, n):
-        raise Px4Error(field, f"1 key or {n} keys (one per link) with --signing {mode}", len(items))
+        raise OptionError(
+            field, f"1 key or {n} keys (one per link) with --signing {mode}", len(items)
+        )
     parsed = [parse_signing_key(k, field) for k in items]
     parsed = parsed * n if len(parsed) == 1 else parsed
     return [Signing(k, mode) for k in parsed]
@@ -84,6 +85,24 @@ def _check_out_dir(path):
     return check_out_dir(path)
 
 
+#: The bridge's settings -> the options that set them (library errors name the setting).
+PX4_OPTIONS = {
+    "speed": "--speed",
+    "links": "--links",
+    "signing": "--signing",
+    "signing_key": "--signing-key",
+    "hover_throttle": "--hover-throttle",
+    "stick_deadband": "--stick-deadband",
+    "tlog": "--tlog",
+    "out_dir": "--out",
+    "gcs": "--gcs",
+    "yaw_rate_max_deg": "--yaw-rate-max-deg",
+    "tilt_rate_max_deg": "--tilt-rate-max-deg",
+    "stick_timeout": "--stick-timeout",
+}
+
+
+@options(PX4_OPTIONS)
 def px4_bridge(
     scenario: str = typer.Argument(..., help="Built-in scenario name or a TOML file."),
     links: list[str] = typer.Option(
@@ -228,6 +247,7 @@ def px4_bridge(
     console.print(f"wrote {out_dir}/px4_bridge.json, trajectory.csv{tlogs}")
 
 
+@options(PX4_OPTIONS)
 def px4_endpoint(
     links: list[str] = typer.Option(
         ..., "--links", help="Addresses to serve, comma-separated (e.g. udpin:0.0.0.0:14540)."
@@ -245,10 +265,9 @@ def px4_endpoint(
 ) -> None:
     """Serve PX4-like MAVLink peers (not PX4): for trying px4-bridge without hardware."""
     from iap.px4.endpoint import Px4LikeEndpoint
-    from iap.px4.mavlink import Px4Error
 
     if not (math.isfinite(time_constant) and time_constant > 0):
-        raise Px4Error("--time-constant", "a positive time in s", time_constant)
+        raise OptionError("--time-constant", "a positive time in s", time_constant)
     urls = _split_links(links)
     ids = _ints(sysids, len(urls), "--sysids", list(range(1, len(urls) + 1)))
     signs = _signings(signing, signing_key, len(urls))
@@ -289,6 +308,7 @@ def px4_endpoint(
     new_console().print(t)
 
 
+@options(PX4_OPTIONS)
 def gcs_send(
     url: str = typer.Argument(..., help="Where the platform listens, e.g. udpout:127.0.0.1:14550."),
     sysid: int = typer.Option(1, "--sysid", help="The platform's system id."),
@@ -313,18 +333,18 @@ def gcs_send(
 ) -> None:
     """Send the platform a target (position / attitude) or stick input over MAVLink."""
     from iap.px4.gcs_send import GcsSender
-    from iap.px4.mavlink import Px4Error, mavlink2
+    from iap.px4.mavlink import mavlink2
     from iap.so3 import matrix_from_rotvec
 
     if position is None and attitude_rotvec is None and sticks is None and yaw_deg is None:
-        raise Px4Error("--position/--yaw-deg/--attitude-rotvec/--sticks", "at least one", None)
+        raise OptionError("--position/--yaw-deg/--attitude-rotvec/--sticks", "at least one", None)
     if not (math.isfinite(rate_hz) and rate_hz > 0):
-        raise Px4Error("--rate-hz", "a positive rate", rate_hz)
+        raise OptionError("--rate-hz", "a positive rate", rate_hz)
     stick_vals = None
     if sticks is not None:
         n_axes = len(sticks.split(","))
         if n_axes not in (4, 6):
-            raise Px4Error("--sticks", "4 or 6 comma-separated integers x,y,z,r[,s,t]", sticks)
+            raise OptionError("--sticks", "4 or 6 comma-separated integers x,y,z,r[,s,t]", sticks)
         stick_vals = [int(round(v)) for v in _floats(sticks, n_axes, "--sticks")]
     sign = _signings("sign", [signing_key], 1)[0] if signing_key else None
     gs = GcsSender(url, sysid, signing=sign, tlog=None if tlog is None else tlog / "gcs-send.tlog")

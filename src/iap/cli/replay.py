@@ -10,7 +10,7 @@ from iap.cli.console import new_console
 from iap.cli.errors import OptionError, options
 
 
-@options({"folder": "--from-campaign", "index": "--index"})
+@options({"folder": "--from-campaign", "index": "--index", "out_dir": "--out"})
 def replay(
     scenario: str | None,
     campaign_dir: Path | None,

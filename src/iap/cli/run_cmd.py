@@ -9,8 +9,8 @@ import typer
 from rich.console import Console
 
 from iap.cli.console import new_console, sim_progress
+from iap.cli.errors import OptionError, options
 from iap.cli.options import CONTROLLER_HELP, FORCE_HELP
-from iap.errors import ScenarioError
 from iap.scenario.loader import load_with_options
 from iap.scenario.schema import scenario_warnings
 from iap.sim.runner import REPORT_FILE, check_out_dir, check_run_dir, run_files_in, run_to_dir
@@ -94,6 +94,7 @@ def out_dir_for_run(
     return check_out_dir(default), bool(run_files_in(default))
 
 
+@options({"out_dir": "--out"})
 def run(
     scenario: str | None = typer.Argument(None, help="Built-in scenario name or a TOML file."),
     controller: str | None = typer.Option(None, "--controller", help=CONTROLLER_HELP),
@@ -128,7 +129,7 @@ def run(
 
         return replay(scenario, from_campaign, index, out, no_plots, force)
     if scenario is None:
-        raise ScenarioError("SCENARIO", "a built-in scenario name or a TOML file", None)
+        raise OptionError("SCENARIO", "a built-in scenario name or a TOML file", None)
     sc = load_with_options(scenario, controller=controller, duration_s=duration, seed=seed)
     default = Path("runs") / f"{sc.name}-{sc.controller.kind}"
     out_dir, replacing = out_dir_for_run(out, default, force, (sc.name, sc.controller.kind))

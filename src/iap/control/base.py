@@ -73,6 +73,15 @@ class HoverTrim:
     force_world_n: np.ndarray  # (3,) F = R0 F0, world NED
     torque_body_nm: np.ndarray  # (3,) tau0, body
 
+    @classmethod
+    def nominal(cls, mass_kg: float, gravity_mps2: float) -> HoverTrim:
+        """The model's hover: F = -m g e3, no torque (what a cold start assumes)."""
+        return cls(np.array([0.0, 0.0, -mass_kg * gravity_mps2]), np.zeros(3))
+
+    def as_input(self) -> np.ndarray:
+        """(F world, tau body) as one (6,) vector."""
+        return np.concatenate([self.force_world_n, self.torque_body_nm])
+
 
 class OuterController(ABC):
     kind: str = ""

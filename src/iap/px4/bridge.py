@@ -109,7 +109,7 @@ class SubUavLink:
         signing: Signing | None = None,
         link_id: int = 0,
         heartbeat_timeout_s: float = 3.0,
-        field_name: str = "--links",
+        field_name: str = "links",
         tlog: Path | str | None = None,
     ):
         for name, value in (
@@ -224,7 +224,7 @@ class Px4Bridge:
             raise Px4Error("thrust maps", f"one per link ({len(links)})", len(thrust_maps))
         signing = list(signing) if signing is not None else [None] * len(links)
         if len(signing) != len(links):
-            raise Px4Error("--signing-key", f"1 or {len(links)} keys (one per link)", len(signing))
+            raise Px4Error("signing_key", f"1 or {len(links)} keys (one per link)", len(signing))
         if heartbeat_timeout_s <= 0 or heartbeat_period_s <= 0:
             raise Px4Error(
                 "heartbeat period/timeout",
@@ -246,7 +246,7 @@ class Px4Bridge:
                         signing=sg,
                         link_id=i,
                         heartbeat_timeout_s=heartbeat_timeout_s,
-                        field_name=f"--links[{i}]",
+                        field_name=f"links[{i}]",
                         tlog=None if tlog_dir is None else Path(tlog_dir) / f"link-{i}.tlog",
                     )
                 )

@@ -105,13 +105,13 @@ class StickMap:
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.deadband < 1.0:
-            raise Px4Error("--stick-deadband", "a fraction in [0, 1)", self.deadband)
+            raise Px4Error("stick_deadband", "a fraction in [0, 1)", self.deadband)
         for name, v in (
             ("speed_max_mps", self.speed_max_mps),
             ("tilt_max_rad", self.tilt_max_rad),
-            ("--yaw-rate-max-deg", self.yaw_rate_max_radps),
-            ("--tilt-rate-max-deg", self.tilt_rate_max_radps),
-            ("--stick-timeout", self.timeout_s),
+            ("yaw_rate_max_deg", self.yaw_rate_max_radps),
+            ("tilt_rate_max_deg", self.tilt_rate_max_radps),
+            ("stick_timeout", self.timeout_s),
         ):
             if not (math.isfinite(v) and v > 0.0):
                 raise Px4Error(name, "a positive number", v)
@@ -188,7 +188,7 @@ class GcsTargetSource:
         self.com_in_mp_m = np.asarray(com_in_mp_m, dtype=float)
         self.sticks_map = stick_map
         self.heartbeat_period_s = heartbeat_period_s
-        self.conn = open_link(url, system_id, component_id, signing, 0, "--gcs", tlog=tlog)
+        self.conn = open_link(url, system_id, component_id, signing, 0, "gcs", tlog=tlog)
         self.vehicle = VehicleProtocol(
             self.conn, system_id, component_id, on_mode_change=self._heartbeat_at_once
         )

@@ -26,7 +26,7 @@ import os
 from dataclasses import dataclass
 from typing import Any
 
-from iap.errors import IapError
+from iap.errors import FieldError
 
 os.environ["MAVLINK20"] = "1"
 os.environ.setdefault("MAVLINK_DIALECT", "common")
@@ -46,12 +46,9 @@ DEFAULT_SERIAL_BAUD = 921600
 _URL_PREFIXES = ("udpin:", "udpout:", "udp:", "tcp:", "tcpin:")
 
 
-class Px4Error(IapError):
-    """Bad bridge / ground-station input: names the option, what was expected, what came."""
-
-    def __init__(self, field: str, expected: str, got: object):
-        self.field, self.expected, self.got = field, expected, got
-        super().__init__(f"option '{field}': expected {expected}, got {got!r}")
+class Px4Error(FieldError):
+    """Bad bridge / ground-station input: the setting (``speed``, ``links``, ``signing``,
+    ...), what was expected, what came. The CLI names the option that set it."""
 
 
 @dataclass(frozen=True)
@@ -65,10 +62,10 @@ class Signing:
         if len(self.key) != 32:
             raise Px4Error("signing key", "32 bytes", f"{len(self.key)} bytes")
         if self.mode not in ("sign", "require"):
-            raise Px4Error("--signing", "'sign' or 'require'", self.mode)
+            raise Px4Error("signing", "'sign' or 'require'", self.mode)
 
 
-def parse_signing_key(text: str, field: str = "--signing-key") -> bytes:
+def parse_signing_key(text: str, field: str = "signing_key") -> bytes:
     """A 32-byte key from 64 hex digits, or ``pass:PHRASE`` = SHA-256(PHRASE).
 
     The passphrase form is what MAVProxy's ``signing setup`` does with a passphrase.

@@ -41,7 +41,7 @@ class RealtimePacer:
 
     def __init__(self, speed: float = 1.0):
         if not (math.isfinite(speed) and speed > 0.0):
-            raise Px4Error("--speed", "a positive real-time factor", speed)
+            raise Px4Error("speed", "a positive real-time factor", speed)
         self.speed = speed
         self._wall0: float | None = None
         self.late_steps = 0  # steps that were already behind their wall time
@@ -66,9 +66,9 @@ def check_inputs(
     """Validate what a run needs before any link opens; the sub-UAVs' thrust maps."""
     n = len(scenario.sub_uav)
     if len(links) != n:
-        raise Px4Error("--links", f"{n} links, one per sub-UAV of '{scenario.name}'", len(links))
+        raise Px4Error("links", f"{n} links, one per sub-UAV of '{scenario.name}'", len(links))
     for i, spec in enumerate(links):
-        check_url(spec.url, f"--links[{i}]")
+        check_url(spec.url, f"links[{i}]")
     RealtimePacer(speed)
     g = scenario.simulation.gravity_mps2
     return [ThrustMap.from_spec(s, g, hover_throttle) for s in scenario.sub_uav]

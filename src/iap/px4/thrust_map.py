@@ -72,7 +72,7 @@ class ThrustMap:
             return cls(t_max, 0.0, t_min)
         t_h = float(hover_throttle)
         if not 0.0 < t_h < 1.0:
-            raise Px4Error("--hover-throttle", "a normalised thrust in (0, 1)", hover_throttle)
+            raise Px4Error("hover_throttle", "a normalised thrust in (0, 1)", hover_throttle)
         T_h = float(sub_uav.mass_kg * gravity_mps2 if hover_thrust_n is None else hover_thrust_n)
         if not 0.0 < T_h < t_max:
             raise Px4Error(
@@ -81,7 +81,7 @@ class ThrustMap:
         k = (t_h - T_h / t_max) / (t_h * (1.0 - t_h))
         if not -1.0 <= k <= 1.0:
             raise Px4Error(
-                "--hover-throttle",
+                "hover_throttle",
                 f"a hover point that gives a monotone map (|k| <= 1) with T_h = {T_h:.3g} N "
                 f"and thrust_max_n = {t_max:.3g} N, i.e. t_h in "
                 f"[{_t_of_r(T_h / t_max, -1.0):.3f}, {_t_of_r(T_h / t_max, 1.0):.3f}]",

@@ -35,7 +35,7 @@ class TlogWriter:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._file = open(self.path, "wb")  # noqa: SIM115 (closed by close())
         except OSError as err:
-            raise Px4Error("--tlog", "a writable file", f"{self.path} ({err})") from err
+            raise Px4Error("tlog", "a writable file", f"{self.path} ({err})") from err
         self._lock = threading.Lock()
         self.records = 0
 

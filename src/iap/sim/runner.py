@@ -14,7 +14,7 @@ from pathlib import Path
 from numpy.linalg import LinAlgError
 
 from iap.analysis.metrics import summarize
-from iap.errors import ScenarioError
+from iap.errors import OutputError, ScenarioError
 from iap.scenario.schema import Scenario
 from iap.sim.loop import Simulation
 
@@ -132,13 +132,13 @@ def previous_run(out_dir: Path) -> tuple[str, str] | None:
 
 
 def check_run_dir(
-    out_dir: Path, force: bool, run: tuple[str, str] | None = None, option: str = "--out"
+    out_dir: Path, force: bool, run: tuple[str, str] | None = None, field: str = "out_dir"
 ) -> Path:
     """check_out_dir, and refuse a folder that holds another run unless ``force``.
 
     ``run``: (scenario name, controller kind) about to fly; a folder holding a run of
     the same pair is that run's folder and is replaced (what the CLI says it does)."""
-    out_dir = check_out_dir(out_dir, option)
+    out_dir = check_out_dir(out_dir, field)
     old = run_files_in(out_dir)
     if not old or force:
         return out_dir
@@ -146,39 +146,39 @@ def check_run_dir(
     if run is not None and prev == tuple(run):
         return out_dir
     what = f"a run of {prev[0]} [{prev[1]}]" if prev else ", ".join(old[:3])
-    raise ScenarioError(
-        option,
+    raise OutputError(
+        field,
         "a folder without another run's files (add --force to replace them)",
         f"{out_dir} ({what})",
     )
 
 
-def check_out_dir(out_dir: Path, option: str = "--out") -> Path:
+def check_out_dir(out_dir: Path, field: str = "out_dir") -> Path:
     """Refuse an output folder that cannot be created or written, before any work."""
     out_dir = Path(out_dir)
     expected = "a folder, or a path where one can be created"
     if out_dir.exists() and not out_dir.is_dir():
-        raise ScenarioError(option, f"{expected} (it is a file)", str(out_dir))
+        raise OutputError(field, f"{expected} (it is a file)", str(out_dir))
     base = out_dir
     while not base.exists():
         if base.parent == base:
             break
         base = base.parent
     if base.exists() and not base.is_dir():
-        raise ScenarioError(option, f"{expected} ({base} is a file)", str(out_dir))
+        raise OutputError(field, f"{expected} ({base} is a file)", str(out_dir))
     if base.exists() and not os.access(base, os.W_OK | os.X_OK):
-        raise ScenarioError(option, f"{expected} ({base} is not writable)", str(out_dir))
+        raise OutputError(field, f"{expected} ({base} is not writable)", str(out_dir))
     return out_dir
 
 
-def make_out_dir(out_dir: Path, option: str = "--out") -> Path:
-    """check_out_dir, then create it (an OS refusal is named as the option's)."""
-    out_dir = check_out_dir(out_dir, option)
+def make_out_dir(out_dir: Path, field: str = "out_dir") -> Path:
+    """check_out_dir, then create it (an OS refusal is named as the field's)."""
+    out_dir = check_out_dir(out_dir, field)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as err:
-        raise ScenarioError(
-            option, "a folder, or a path where one can be created", f"{out_dir} ({err.strerror})"
+        raise OutputError(
+            field, "a folder, or a path where one can be created", f"{out_dir} ({err.strerror})"
         ) from err
     return out_dir
 
