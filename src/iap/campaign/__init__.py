@@ -1,0 +1,1 @@
+"""Monte Carlo campaigns: sampling, the Dask runner, the Parquet store, reports, replay."""
