@@ -307,7 +307,7 @@ def test_cli_px4_endpoint_serves_for_a_while(capsys):
 
 
 def test_serial_links_take_their_baud_rate_and_a_missing_device_is_one_line(capsys):
-    from iap.cli.px4_cmd import _split_links
+    from iap.cli.px4_options import split_links as _split_links
     from iap.px4.mavlink import Px4Error, check_url, open_link
 
     assert _split_links(["/dev/ttyTHS1,921600,/dev/ttyUSB0", "udpout:127.0.0.1:5"]) == [

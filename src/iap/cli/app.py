@@ -16,7 +16,9 @@ from iap.cli import (
     campaign_cmd,
     check_cmd,
     compare_cmd,
-    px4_cmd,
+    gcs_send_cmd,
+    px4_bridge_cmd,
+    px4_endpoint_cmd,
     run_cmd,
     scenarios_cmd,
     schema_cmd,
@@ -60,9 +62,9 @@ app.command("schema")(schema_cmd.schema)
 app.command("bus")(bus_cmd.bus)
 app.command("compare")(compare_cmd.compare)
 app.command("campaign")(campaign_cmd.campaign)
-app.command("px4-bridge")(px4_cmd.px4_bridge)
-app.command("px4-endpoint")(px4_cmd.px4_endpoint)
-app.command("gcs-send")(px4_cmd.gcs_send)
+app.command("px4-bridge")(px4_bridge_cmd.px4_bridge)
+app.command("px4-endpoint")(px4_endpoint_cmd.px4_endpoint)
+app.command("gcs-send")(gcs_send_cmd.gcs_send)
 app.add_typer(bench_cmd.app, name="bench")
 
 
