@@ -25,8 +25,9 @@ def _fly(sc):
 def _paper_flight(**overrides):
     """paper-flight with the stand-alone geometric law: deterministic and fast, so the
     difference to the ideal link is the bus's alone."""
-    return with_overrides(load_scenario("paper-flight"), **{"controller.kind": "geometric"},
-                          **overrides)
+    return with_overrides(
+        load_scenario("paper-flight"), **{"controller.kind": "geometric"}, **overrides
+    )
 
 
 @pytest.fixture(scope="module")
@@ -78,9 +79,12 @@ def test_bit_errors_and_bus_off_in_the_loop_are_survived_and_counted():
 
 
 def test_silent_sub_uav_is_excluded_when_the_rest_keeps_rank_6():
-    sc = with_overrides(load_scenario("paper-sim"), duration_s=3.0,
-                        **{"controller.kind": "geometric"},
-                        bus={"faults": {"silent_sub_uav": 2, "silent_from_s": 1.0}})
+    sc = with_overrides(
+        load_scenario("paper-sim"),
+        duration_s=3.0,
+        **{"controller.kind": "geometric"},
+        bus={"faults": {"silent_sub_uav": 2, "silent_from_s": 1.0}},
+    )
     s = _fly(sc)
     b = s["bus"]
     assert s["status"] != "error" and np.isfinite(s["final_position_error_m"])
@@ -133,8 +137,25 @@ def test_bus_schema_errors():
 
 def test_iap_bus_command(capsys, tmp_path):
     out_json = tmp_path / "bus.json"
-    assert main(["bus", "paper-flight", "--kind", "fd", "--setpoint-rate", "250",
-                 "--telemetry-rate", "250", "--duration", "0.5", "--json", str(out_json)]) == 0
+    assert (
+        main(
+            [
+                "bus",
+                "paper-flight",
+                "--kind",
+                "fd",
+                "--setpoint-rate",
+                "250",
+                "--telemetry-rate",
+                "250",
+                "--duration",
+                "0.5",
+                "--json",
+                str(out_json),
+            ]
+        )
+        == 0
+    )
     text = capsys.readouterr().out
     assert "bus load:" in text and "p99" in text and "worst case (analysis)" in text
     res = json.loads(out_json.read_text())

@@ -40,8 +40,11 @@ def _value(bits) -> int:
 
 @pytest.mark.parametrize(
     "poly,width,ref",
-    [(CRC15_POLY, 15, crc_catalogue.Crc15Can), (CRC17_POLY, 17, crc_catalogue.Crc17CanFd),
-     (CRC21_POLY, 21, crc_catalogue.Crc21CanFd)],
+    [
+        (CRC15_POLY, 15, crc_catalogue.Crc15Can),
+        (CRC17_POLY, 17, crc_catalogue.Crc17CanFd),
+        (CRC21_POLY, 21, crc_catalogue.Crc21CanFd),
+    ],
 )
 def test_crcs_match_the_catalogue(poly, width, ref):
     rng = np.random.default_rng(0)
@@ -122,8 +125,15 @@ def test_classic_lengths():
         assert fb.total == 47 + 8 * n + fb.stuff_bits
         # classic stuffing covers SOF .. CRC-15 (over the unstuffed bits), and a stuff
         # bit after five equal bits at the end of the CRC sequence is sent
-        head = [0, *_bits(can_id.to_bytes(2, "big"))[5:], 0, 0, 0, *_bits(bytes([n]))[4:],
-                *_bits(data)]
+        head = [
+            0,
+            *_bits(can_id.to_bytes(2, "big"))[5:],
+            0,
+            0,
+            0,
+            *_bits(bytes([n]))[4:],
+            *_bits(data),
+        ]
         after = stuff(head + crc_bits(head, CRC15_POLY, 15))[1]
         assert fb.stuff_bits == len(after)
         trailing += bool(after) and after[-1] == len(head) + 14
@@ -152,7 +162,8 @@ def test_fd_lengths_fixed_stuff_bits_and_phases():
     fb = fd_frame_bits(0x40, bytes(64))
     t = BusTiming(True, 1e6, 4e6)
     assert t.duration_s(fb) == pytest.approx(
-        (fb.head_nominal + fb.tail_nominal) / 1e6 + fb.data_phase / 4e6)
+        (fb.head_nominal + fb.tail_nominal) / 1e6 + fb.data_phase / 4e6
+    )
     slow = fd_frame_bits(0x40, bytes(64), brs=False)
     assert slow.data_phase == 0 and slow.total == fb.total
 
@@ -178,7 +189,7 @@ def _catalogue_crc(bits, width: int) -> list[int]:
     m = list(bits)
     m[0] ^= 1
     m = [0] * (-len(m) % 8) + m
-    data = bytes(_value(m[i:i + 8]) for i in range(0, len(m), 8))
+    data = bytes(_value(m[i : i + 8]) for i in range(0, len(m), 8))
     ref = crc_catalogue.Crc17CanFd if width == 17 else crc_catalogue.Crc21CanFd
     return [int(c) for c in format(ref.calc(data), f"0{width}b")]
 
@@ -231,7 +242,7 @@ def test_fd_vector_data_ending_in_five_equal_bits():
     assert (fb.head_nominal, fb.data_phase, fb.tail_nominal) == (19, 41, 12)
     assert fb.total == 22 + 8 + 2 + 4 + 17 + 6 + 1 + 12 == 72
     # no two consecutive stuff bits: the wire carries five ones, then the fixed 0
-    assert st.bits[len(st.dynamic) - 6:len(st.dynamic) + 1] == (0, 1, 1, 1, 1, 1, 0)
+    assert st.bits[len(st.dynamic) - 6 : len(st.dynamic) + 1] == (0, 1, 1, 1, 1, 1, 0)
 
 
 def test_fd_vector_commit_with_node_mask_0b111():
@@ -243,8 +254,10 @@ def test_fd_vector_commit_with_node_mask_0b111():
     # stuff after four), 07 = 0000 0111 (the 00 0 after 04's 100 complete five: stuff),
     # then 40 zeros: a stuff bit after every 5, the 8th run of five ends the data field
     # -> no stuff bit there: 11 dynamic stuff bits (the old model had 12).
-    dynamic = ("0 0000(1) 11 00000(1) | 0 0 1 0 1 | 0 | 1000 | 1101 0010 | 0000(1) 0100 |"
-               " 000(1) 0 0111 |" + " 00000(1)" * 7 + " 00000")
+    dynamic = (
+        "0 0000(1) 11 00000(1) | 0 0 1 0 1 | 0 | 1000 | 1101 0010 | 0000(1) 0100 |"
+        " 000(1) 0 0111 |" + " 00000(1)" * 7 + " 00000"
+    )
     # (1) | stuff count 11 mod 8 = 3: Gray 010, parity 1 | CRC-17
     crc_field = "(1) 0101 (0) 0110 (1) 0100 (1) 0000 (1) 1101 (0) 1"
     st, fb = _check_fd_vector(0x060, frame.data, dynamic, crc_field)
@@ -288,8 +301,13 @@ def test_fd_stream_rules_on_random_frames():
         sc_crc = [b for i, b in enumerate(field) if i % 5]
         assert sc_crc[:4] == stuff_count_bits(st.stuff_bits)
         # the receiver's check: CRC over stuffed bits, stuff count and CRC leaves zero
-        assert not any(crc_bits(dyn + sc_crc, *(
-            (CRC17_POLY, 17) if width == 17 else (CRC21_POLY, 21)), init=1 << (width - 1)))
+        assert not any(
+            crc_bits(
+                dyn + sc_crc,
+                *((CRC17_POLY, 17) if width == 17 else (CRC21_POLY, 21)),
+                init=1 << (width - 1),
+            )
+        )
     assert ends_in_five > 50  # zero-length frames and about 3 % of the others
 
 

@@ -26,13 +26,32 @@ ASSIGNMENTS = [i for i, line in enumerate(LINES) if re.match(r"^\w+ = ", line)]
 
 toml_scalars = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True).map(
-        lambda x: "nan" if x != x else ("inf" if x == float("inf") else "-inf")
-        if abs(x) == float("inf")
-        else repr(x)
+        lambda x: (
+            "nan"
+            if x != x
+            else ("inf" if x == float("inf") else "-inf")
+            if abs(x) == float("inf")
+            else repr(x)
+        )
     ),
     st.integers(min_value=-(2**70), max_value=2**70).map(str),
-    st.sampled_from(["true", "false", '"1.5"', '""', '"gmpc"', "1e308", "-1e308", "1e-300",
-                     "0", "-0.0", "5e-324", "1979-05-27", '"\\u00e9t\\u00e9"']),
+    st.sampled_from(
+        [
+            "true",
+            "false",
+            '"1.5"',
+            '""',
+            '"gmpc"',
+            "1e308",
+            "-1e308",
+            "1e-300",
+            "0",
+            "-0.0",
+            "5e-324",
+            "1979-05-27",
+            '"\\u00e9t\\u00e9"',
+        ]
+    ),
     st.text(alphabet="abcxyz019 ._-", max_size=8).map(lambda s: json.dumps(s)),
 )
 toml_values = st.recursive(
@@ -115,7 +134,9 @@ numbers = st.one_of(
     st.sampled_from([0.0, -1.0, 1e-9, 0.3, 0.5, 2.0, 40.0, 1e6]),
 )
 NUMERIC = [
-    i for i in ASSIGNMENTS if re.match(r"^\w+ = -?[0-9.]+(\s|$)", LINES[i]) and "seed" not in LINES[i]
+    i
+    for i in ASSIGNMENTS
+    if re.match(r"^\w+ = -?[0-9.]+(\s|$)", LINES[i]) and "seed" not in LINES[i]
 ]
 
 

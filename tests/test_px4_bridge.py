@@ -70,8 +70,9 @@ def px4_heartbeat(conn, offboard=True):
 def three_links():
     eps = [raw_endpoint(i + 1) for i in range(3)]
     maps = [ThrustMap(35.0, 0.0, 0.5), ThrustMap(30.0, 0.3, 0.0), ThrustMap(35.0, -0.2, 0.5)]
-    bridge = Px4Bridge([LinkSpec(f"udpout:127.0.0.1:{p}", i + 1) for i, (_, p) in enumerate(eps)],
-                       maps)
+    bridge = Px4Bridge(
+        [LinkSpec(f"udpout:127.0.0.1:{p}", i + 1) for i, (_, p) in enumerate(eps)], maps
+    )
     yield bridge, [c for c, _ in eps], maps
     bridge.close()
     for c, _ in eps:
@@ -80,7 +81,9 @@ def three_links():
 
 def test_set_attitude_target_every_field(three_links):
     bridge, conns, maps = three_links
-    R = np.stack([exp_so3(np.array(v)) for v in ([0.3, -0.2, 0.1], [0.0, 0.0, 0.0], [-0.4, 0.5, 2.5])])
+    R = np.stack(
+        [exp_so3(np.array(v)) for v in ([0.3, -0.2, 0.1], [0.0, 0.0, 0.0], [-0.4, 0.5, 2.5])]
+    )
     T = np.array([20.0, 12.0, 40.0])  # the last beyond its range: clipped to 35 N
     t_before = time.monotonic()
     bridge.send(R, T)
@@ -105,10 +108,14 @@ def test_set_attitude_target_every_field(three_links):
             ]
         )  # Hamilton, active: maps body vectors to world
         np.testing.assert_allclose(R_wire, R[i], atol=2e-7)
-        expected_t = np.clip(T[i], maps[i].thrust_min_n, maps[i].thrust_max_n) / maps[i].thrust_max_n
+        expected_t = (
+            np.clip(T[i], maps[i].thrust_min_n, maps[i].thrust_max_n) / maps[i].thrust_max_n
+        )
         if maps[i].curvature == 0.0:
             assert msg.thrust == pytest.approx(expected_t, abs=1e-7)
-        assert maps[i].thrust_n(msg.thrust) == pytest.approx(min(T[i], maps[i].thrust_max_n), rel=1e-6)
+        assert maps[i].thrust_n(msg.thrust) == pytest.approx(
+            min(T[i], maps[i].thrust_max_n), rel=1e-6
+        )
     st = bridge.stats()
     assert [s["setpoints_sent"] for s in st] == [1, 1, 1]
     assert [s["thrust_clipped"] for s in st] == [0, 0, 1]
@@ -186,7 +193,8 @@ def test_heartbeat_loss_is_counted_once_per_outage():
     conn, port = raw_endpoint(1)
     timeout_s = 0.2
     with Px4Bridge(
-        [LinkSpec(f"udpout:127.0.0.1:{port}", 1)], [ThrustMap(30.0)],
+        [LinkSpec(f"udpout:127.0.0.1:{port}", 1)],
+        [ThrustMap(30.0)],
         heartbeat_timeout_s=timeout_s,
     ) as bridge:
         bridge.send(np.eye(3)[None], np.array([10.0]))

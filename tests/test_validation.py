@@ -49,7 +49,11 @@ BAD_FILES = [
         edit("position_m = [-10.0, -8.0, -2.0]", "position_m = [-10.0, 1e308, -2.0]"),
         r"field 'target\.position_m\[1\]': expected less than or equal to 1000000",
     ),
-    ("negative seed", edit("seed = 0", "seed = -5"), r"'simulation\.seed'.*greater than or equal to 0"),
+    (
+        "negative seed",
+        edit("seed = 0", "seed = -5"),
+        r"'simulation\.seed'.*greater than or equal to 0",
+    ),
     ("float seed", edit("seed = 0", "seed = 1.5"), r"'simulation\.seed'.*valid integer"),
     ("duration 1e308", edit("duration_s = 25.0", "duration_s = 1e308"), r"'duration_s'.*3600"),
     ("duration 1e9", edit("duration_s = 25.0", "duration_s = 1e9"), r"'duration_s'.*3600"),
@@ -217,13 +221,19 @@ def test_a_platform_that_cannot_hover_is_not_producible_for_check_and_never_conv
         ),
         (
             "start tilted 69 deg against a 35 deg limit",
-            edit("attitude_rotvec_rad = [0.0, 0.0, 0.0]  ", "attitude_rotvec_rad = [1.2043, 0.0, 0.0]"),
+            edit(
+                "attitude_rotvec_rad = [0.0, 0.0, 0.0]  ",
+                "attitude_rotvec_rad = [1.2043, 0.0, 0.0]",
+            ),
             "the start tilts 69.0 deg, beyond limits.tilt_max_deg = 35",
             ("not_converged", "lost_control"),
         ),
         (
             "start upside down",
-            edit("attitude_rotvec_rad = [0.0, 0.0, 0.0]  ", "attitude_rotvec_rad = [3.14159, 0.0, 0.0]"),
+            edit(
+                "attitude_rotvec_rad = [0.0, 0.0, 0.0]  ",
+                "attitude_rotvec_rad = [3.14159, 0.0, 0.0]",
+            ),
             "(upside down)",
             ("lost_control", "not_converged"),
         ),
