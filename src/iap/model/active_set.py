@@ -12,16 +12,21 @@ works over the active sub-UAVs only.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Iterable, Mapping
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from iap.model.platform import PlatformModel
 
+if TYPE_CHECKING:
+    from iap.scenario.schema import Scenario
+
 
 def reduced_model(
     model: PlatformModel,
-    excluded,
-    fixed_thrust_n: dict[int, float] | None = None,
+    excluded: Iterable[int],
+    fixed_thrust_n: Mapping[int, float] | None = None,
     cone_margin_rad: float = 0.0,
 ) -> PlatformModel:
     """``model`` with the sub-UAVs in ``excluded`` (indices from 0) pushing nothing, or
@@ -42,7 +47,7 @@ def reduced_model(
     )
 
 
-def planning_model(scenario, model: PlatformModel | None = None) -> PlatformModel:
+def planning_model(scenario: Scenario, model: PlatformModel | None = None) -> PlatformModel:
     """The platform as the controller side plans it: ``model`` (default: the
     scenario's) with every joint cone narrowed by ``allocation.cone_margin_deg``.
 

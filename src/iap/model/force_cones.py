@@ -17,11 +17,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import clarabel
 import numpy as np
 
 from iap.model.platform import PlatformModel
+from iap.model.types import FloatArray
 
 # Cones at or beyond a half-space: the inner set keeps only a_i >= thrust_min.
 CONE_VACUOUS_RAD = math.pi / 2 - 1e-9
@@ -31,16 +33,16 @@ CONE_VACUOUS_RAD = math.pi / 2 - 1e-9
 class ConeRows:
     """Rows of A, entries of b and the cone list for the f block (dense, small)."""
 
-    A: np.ndarray  # (m, n_var)
-    b: np.ndarray  # (m,)
-    cones: list  # Clarabel cone objects, in row order: nonnegatives first, then SOCs
+    A: FloatArray  # (m, n_var)
+    b: FloatArray  # (m,)
+    cones: list[Any]  # Clarabel cone objects, in row order: nonnegatives first, then SOCs
     n_nonneg: int  # rows in the leading nonnegative cone (thrust_min rows)
 
 
 def sub_uav_force_cones(
-    thrust_min_n: np.ndarray,
-    thrust_max_n: np.ndarray,
-    joint_cone_rad: np.ndarray,
+    thrust_min_n: FloatArray,
+    thrust_max_n: FloatArray,
+    joint_cone_rad: FloatArray,
     n_var: int,
     f_offset: int = 0,
 ) -> ConeRows:
@@ -53,14 +55,14 @@ def sub_uav_force_cones(
     zero/nonnegative rows (Clarabel needs each cone's rows contiguous).
     """
     n = len(thrust_min_n)
-    rows: list[np.ndarray] = []
+    rows: list[FloatArray] = []
     b: list[float] = []
     nn = np.zeros((n, n_var))
     for i in range(n):
         nn[i, f_offset + 3 * i + 2] = 1.0
         b.append(-float(thrust_min_n[i]))
     rows.append(nn)
-    cones: list = []
+    cones: list[Any] = []
     for i in range(n):
         c = float(joint_cone_rad[i])
         if c >= CONE_VACUOUS_RAD:
@@ -89,11 +91,11 @@ def model_force_cones(model: PlatformModel, n_var: int, f_offset: int = 0) -> Co
 
 
 def inner_set_excess(
-    f_body: np.ndarray,
-    thrust_min_n: np.ndarray,
-    thrust_max_n: np.ndarray,
-    joint_cone_rad: np.ndarray,
-) -> np.ndarray:
+    f_body: FloatArray,
+    thrust_min_n: FloatArray,
+    thrust_max_n: FloatArray,
+    joint_cone_rad: FloatArray,
+) -> FloatArray:
     """(n,) largest violation of each sub-UAV's inner-set constraints (<= 0 inside), N."""
     f = np.asarray(f_body, dtype=float).reshape(len(thrust_min_n), 3)
     a = -f[:, 2]
@@ -101,4 +103,7 @@ def inner_set_excess(
     vacuous = joint_cone_rad >= CONE_VACUOUS_RAD
     tan_c = np.tan(np.minimum(joint_cone_rad, CONE_VACUOUS_RAD))
     cone = np.where(vacuous, -np.inf, lateral - tan_c * a)
-    return np.maximum.reduce([thrust_min_n - a, cone, np.linalg.norm(f, axis=1) - thrust_max_n])
+    excess: FloatArray = np.maximum.reduce(
+        [thrust_min_n - a, cone, np.linalg.norm(f, axis=1) - thrust_max_n]
+    )
+    return excess

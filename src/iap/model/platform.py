@@ -11,13 +11,19 @@ f_i = -gamma_i = -T_i R0^T R_i e3, and u0 = (F0, tau0) = B f.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from iap.errors import ModelError
+from iap.model.types import FloatArray
 from iap.so3 import hat
+
+if TYPE_CHECKING:
+    from iap.scenario.schema import PlatformSpec, Scenario, SubUavSpec
 
 GRAVITY_MPS2 = 9.81
 
@@ -30,15 +36,15 @@ class PlatformModel:
     """
 
     mp_mass_kg: float  # m_0
-    mp_inertia_kgm2: np.ndarray  # M_0 about the MP's centre of mass, {F2}
-    sub_mass_kg: np.ndarray  # (n,) m_i
-    sub_inertia_kgm2: np.ndarray  # (n, 3, 3) M_i, sub-UAV body frame
-    joint_in_mp_m: np.ndarray  # (n, 3) w_i in {F2}
-    thrust_min_n: np.ndarray  # (n,)
-    thrust_max_n: np.ndarray  # (n,)
-    joint_cone_rad: np.ndarray  # (n,) half-angle of each joint's cone
-    motor_time_constant_s: np.ndarray  # (n,)
-    sub_torque_max_nm: np.ndarray  # (n,) per axis
+    mp_inertia_kgm2: FloatArray  # M_0 about the MP's centre of mass, {F2}
+    sub_mass_kg: FloatArray  # (n,) m_i
+    sub_inertia_kgm2: FloatArray  # (n, 3, 3) M_i, sub-UAV body frame
+    joint_in_mp_m: FloatArray  # (n, 3) w_i in {F2}
+    thrust_min_n: FloatArray  # (n,)
+    thrust_max_n: FloatArray  # (n,)
+    joint_cone_rad: FloatArray  # (n,) half-angle of each joint's cone
+    motor_time_constant_s: FloatArray  # (n,)
+    sub_torque_max_nm: FloatArray  # (n,) per axis
     gravity_mps2: float = GRAVITY_MPS2
 
     # ---- derived quantities (eqs. 1, 5) -------------------------------------------
@@ -52,17 +58,18 @@ class PlatformModel:
         return float(self.mp_mass_kg + self.sub_mass_kg.sum())
 
     @cached_property
-    def com_in_mp_m(self) -> np.ndarray:
+    def com_in_mp_m(self) -> FloatArray:
         """w_c: the whole system's centre of mass in {F2} (MP centre at the origin)."""
-        return (self.sub_mass_kg[:, None] * self.joint_in_mp_m).sum(axis=0) / self.mass_total_kg
+        moment: FloatArray = (self.sub_mass_kg[:, None] * self.joint_in_mp_m).sum(axis=0)
+        return moment / self.mass_total_kg
 
     @cached_property
-    def arm_m(self) -> np.ndarray:
+    def arm_m(self) -> FloatArray:
         """(n, 3) l_i = w_i - w_c: joint positions in {F1} (eq. 5)."""
         return self.joint_in_mp_m - self.com_in_mp_m
 
     @cached_property
-    def inertia_total_kgm2(self) -> np.ndarray:
+    def inertia_total_kgm2(self) -> FloatArray:
         """M_t = M_0 - sum m_i w_i^ (w_i^ - w_c^) (eq. 1), about the system's COM."""
         wc_hat = hat(self.com_in_mp_m)
         M = self.mp_inertia_kgm2.copy()
@@ -72,12 +79,12 @@ class PlatformModel:
         return 0.5 * (M + M.T)  # exact symmetry; the sum is symmetric in exact arithmetic
 
     @cached_property
-    def allocation_matrix(self) -> np.ndarray:
+    def allocation_matrix(self) -> FloatArray:
         """B = [I ... I; l_1^ ... l_n^] (6 x 3n, eq. 5): u0 = B f."""
         return np.vstack([np.hstack([np.eye(3)] * self.n), np.hstack([hat(l) for l in self.arm_m])])
 
     @cached_property
-    def allocation_pinv(self) -> np.ndarray:
+    def allocation_pinv(self) -> FloatArray:
         """B^T (B B^T)^-1 (3n x 6, eq. 7): the minimum-norm right inverse of B."""
         B = self.allocation_matrix
         return B.T @ np.linalg.inv(B @ B.T)
@@ -91,10 +98,15 @@ class PlatformModel:
         _check_joints_not_collinear(self.joint_in_mp_m)
 
     @classmethod
-    def from_specs(cls, platform, sub_uavs, gravity_mps2: float = GRAVITY_MPS2) -> PlatformModel:
+    def from_specs(
+        cls,
+        platform: PlatformSpec,
+        sub_uavs: Sequence[SubUavSpec],
+        gravity_mps2: float = GRAVITY_MPS2,
+    ) -> PlatformModel:
         """Build from :class:`iap.scenario.schema.PlatformSpec` and ``SubUavSpec`` list."""
 
-        def col(attr):
+        def col(attr: str) -> FloatArray:
             return np.array([getattr(s, attr) for s in sub_uavs], dtype=float)
 
         return cls(
@@ -112,11 +124,11 @@ class PlatformModel:
         )
 
     @classmethod
-    def from_scenario(cls, scenario) -> PlatformModel:
+    def from_scenario(cls, scenario: Scenario) -> PlatformModel:
         return cls.from_specs(scenario.platform, scenario.sub_uav, scenario.simulation.gravity_mps2)
 
 
-def _check_joints_not_collinear(joints_m: np.ndarray, tol_m: float = 1e-6) -> None:
+def _check_joints_not_collinear(joints_m: FloatArray, tol_m: float = 1e-6) -> None:
     """B has rank 6 iff at least three joints are not collinear (PAPER-NOTES)."""
     n = len(joints_m)
     if n < 3:

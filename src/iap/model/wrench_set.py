@@ -14,8 +14,14 @@ Euclidean projection onto U is the product of the three projections.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+from iap.model.types import FloatArray
+
+if TYPE_CHECKING:
+    from iap.scenario.schema import Limits
 
 
 @dataclass(frozen=True)
@@ -27,7 +33,7 @@ class WrenchBounds:
     force_frame: str = "world"  # "world" | "body"
 
     @classmethod
-    def from_limits(cls, limits, mass_total_kg: float, gravity_mps2: float) -> WrenchBounds:
+    def from_limits(cls, limits: Limits, mass_total_kg: float, gravity_mps2: float) -> WrenchBounds:
         return cls(
             torque_norm_max_nm=limits.torque_norm_max_nm,
             force_horizontal_max_n=limits.force_horizontal_max_n,
@@ -36,16 +42,16 @@ class WrenchBounds:
             force_frame=limits.force_frame,
         )
 
-    def _force_in_bound_frame(self, F0_body: np.ndarray, R0: np.ndarray) -> np.ndarray:
+    def _force_in_bound_frame(self, F0_body: FloatArray, R0: FloatArray) -> FloatArray:
         return R0 @ F0_body if self.force_frame == "world" else np.asarray(F0_body)
 
-    def hover_wrench_body(self, R0: np.ndarray) -> np.ndarray:
+    def hover_wrench_body(self, R0: FloatArray) -> FloatArray:
         """Centre of U: the wrench that holds the platform still against gravity."""
         F_bound = np.array([0.0, 0.0, -self.hover_force_n])
         F0 = R0.T @ F_bound if self.force_frame == "world" else F_bound
         return np.concatenate([F0, np.zeros(3)])
 
-    def excess(self, u0_body: np.ndarray, R0: np.ndarray) -> np.ndarray:
+    def excess(self, u0_body: FloatArray, R0: FloatArray) -> FloatArray:
         """(3,) excess over the torque, horizontal and vertical bounds (<= 0 inside)."""
         F = self._force_in_bound_frame(u0_body[:3], R0)
         return np.array(
@@ -56,11 +62,11 @@ class WrenchBounds:
             ]
         )
 
-    def violation(self, u0_body: np.ndarray, R0: np.ndarray) -> float:
+    def violation(self, u0_body: FloatArray, R0: FloatArray) -> float:
         """Largest excess of u0 over any bound of U; 0 when u0 is in U."""
         return float(max(0.0, self.excess(u0_body, R0).max()))
 
-    def project(self, u0_body: np.ndarray, R0: np.ndarray) -> np.ndarray:
+    def project(self, u0_body: FloatArray, R0: FloatArray) -> FloatArray:
         """Euclidean projection of u0 onto U (exact: U is a product set)."""
         u = np.array(u0_body, dtype=float)
         tau = u[3:]
