@@ -44,15 +44,19 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any, TypedDict
 
 import clarabel
 import numpy as np
+import numpy.typing as npt
 import scipy.sparse as sp
 
 from iap.errors import IapError
 from iap.model.force_cones import model_force_cones
 from iap.model.platform import PlatformModel
+from iap.model.types import FloatArray
 from iap.model.wrench_set import WrenchBounds
 from iap.so3 import exp_so3, log_so3
 
@@ -177,11 +181,11 @@ class AlphaSocp:
         self._settings.verbose = False
         self._settings.presolve_enable = False  # keeps data updates allowed
         self._settings.input_sparse_dropzeros = False
-        self._solver = None
+        self._solver: Any = None  # a clarabel.DefaultSolver once built
 
     def solve(
-        self, u_h: np.ndarray, u: np.ndarray, *, check_hover: bool = False
-    ) -> tuple[float, np.ndarray | None]:
+        self, u_h: FloatArray, u: FloatArray, *, check_hover: bool = False
+    ) -> tuple[float, FloatArray | None]:
         """(alpha*, f (n, 3)), or (nan, None) if infeasible.
 
         The feasible alphas form an interval that need not contain 0 when hover is
@@ -220,11 +224,11 @@ class AlphaSocp:
 
 def solve_max_alpha(
     model: PlatformModel,
-    u_h: np.ndarray,
-    u: np.ndarray,
+    u_h: npt.ArrayLike,
+    u: npt.ArrayLike,
     *,
     alpha_max: float = ALPHA_MAX,
-) -> tuple[float, np.ndarray | None]:
+) -> tuple[float, FloatArray | None]:
     """max alpha s.t. B f = u_h + alpha (u - u_h), f_i in the inner set, 0 <= alpha <= alpha_max.
 
     Returns (alpha*, f) with f of shape (n, 3) (body-frame forces on the MP), or
@@ -256,21 +260,22 @@ def _attitude_params(tilt_max_rad: float, n_attitudes: int) -> list[tuple[float,
     return out
 
 
-def _attitudes(tilt_max_rad: float, n_attitudes: int) -> list[np.ndarray]:
+def _attitudes(tilt_max_rad: float, n_attitudes: int) -> list[FloatArray]:
     return [_tilt(t, psi) for t, psi in _attitude_params(tilt_max_rad, n_attitudes)]
 
 
-def _tilt(t: float, psi: float) -> np.ndarray:
+def _tilt(t: float, psi: float) -> FloatArray:
     return exp_so3(t * np.array([math.cos(psi), math.sin(psi), 0.0]))
 
 
-def _unit(v: np.ndarray) -> np.ndarray:
-    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+def _unit(v: FloatArray) -> FloatArray:
+    norm: FloatArray = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v / norm
 
 
 def _bound_frame_samples(
     bounds: WrenchBounds, n_samples: int, rng: np.random.Generator
-) -> np.ndarray:
+) -> FloatArray:
     """(n_samples, 6) points (F in the bounds' frame, tau in body) on the boundary of U.
 
     First the pure axis excursions (one of +-tau_m e_k, +-F_h e_x/e_y, +-F_z, the rest
@@ -282,7 +287,7 @@ def _bound_frame_samples(
     Fh = bounds.force_horizontal_max_n
     Fz = bounds.force_vertical_max_n
     Fc = np.array([0.0, 0.0, -bounds.hover_force_n])
-    pts: list[np.ndarray] = []
+    pts: list[FloatArray] = []
     eye = np.eye(3)
     for k in range(3):
         for s in (1.0, -1.0):
@@ -301,20 +306,22 @@ def _bound_frame_samples(
         return structured[:n_samples]
     m = n_samples - len(structured)
     tau = tm * _unit(rng.standard_normal((m, 3)))
-    phi = rng.uniform(0.0, 2.0 * math.pi, m)
-    sz = rng.choice([-1.0, 1.0], m)
-    F = Fc + np.column_stack([Fh * np.cos(phi), Fh * np.sin(phi), sz * Fz])
+    phis = rng.uniform(0.0, 2.0 * math.pi, m)
+    szs = rng.choice([-1.0, 1.0], m)
+    F = Fc + np.column_stack([Fh * np.cos(phis), Fh * np.sin(phis), szs * Fz])
     return np.vstack([structured, np.hstack([F, tau])])
 
 
-def _to_body(bounds: WrenchBounds, u_bound: np.ndarray, R0: np.ndarray) -> np.ndarray:
+def _to_body(bounds: WrenchBounds, u_bound: FloatArray, R0: FloatArray) -> FloatArray:
     u = u_bound.copy()
     if bounds.force_frame == "world":
         u[:, :3] = u_bound[:, :3] @ R0  # rows: R0^T F
     return u
 
 
-def _extreme_point(bounds: WrenchBounds, th: float, lam: float, phi: float, sz: float):
+def _extreme_point(
+    bounds: WrenchBounds, th: float, lam: float, phi: float, sz: float
+) -> FloatArray:
     """Bound-frame extreme point of U: torque direction (polar th, azimuth lam),
     horizontal force direction phi, vertical end sz = +-1."""
     tm = bounds.torque_norm_max_nm
@@ -330,7 +337,9 @@ def _extreme_point(bounds: WrenchBounds, th: float, lam: float, phi: float, sz: 
     return np.concatenate([F, tau])
 
 
-def _extreme_params(bounds: WrenchBounds, u_bound: np.ndarray):
+def _extreme_params(
+    bounds: WrenchBounds, u_bound: FloatArray
+) -> tuple[float, float, float, float] | None:
     """(th, lam, phi, sz) of a bound-frame sample, or None if it is not an extreme point."""
     tau, F = u_bound[3:], u_bound[:3]
     tn = np.linalg.norm(tau)
@@ -380,11 +389,13 @@ def check_wrench_capability(
     socp = AlphaSocp(model)
     attitudes = [_tilt(t, psi) for t, psi in _attitude_params(float(tilt_max_rad), n_attitudes)]
 
-    def report(margin, R0, u, hover_ok, n):
+    def report(
+        margin: float, R0: FloatArray, u: FloatArray, hover_ok: bool, n: int
+    ) -> CapabilityReport:
         return CapabilityReport(
             margin=float(margin),
-            worst_attitude_rotvec_rad=tuple(float(x) for x in log_so3(R0)),
-            worst_wrench_body=tuple(float(x) for x in u),
+            worst_attitude_rotvec_rad=_floats3(log_so3(R0)),
+            worst_wrench_body=_floats6(u),
             hover_feasible=hover_ok,
             n_samples=n,
             n_attitudes=len(attitudes),
@@ -400,13 +411,14 @@ def check_wrench_capability(
 
     # Attitude parameters (tilt angle, axis azimuth) of the sampled attitudes.
     att_params = _attitude_params(float(tilt_max_rad), n_attitudes)
-    worst = (math.inf, attitudes[0], centres[0])
-    starts = []  # per attitude: (alpha, [t, psi, th, lam, phi, sz]) of its worst extreme
+    worst: tuple[float, FloatArray, FloatArray] = (math.inf, attitudes[0], centres[0])
+    # per attitude: (alpha, [t, psi, th, lam, phi, sz]) of its worst extreme
+    starts: list[tuple[float, list[float]]] = []
     n_total = 0
     for R0, u_h, (t, psi) in zip(attitudes, centres, att_params, strict=True):
         samples_b = _bound_frame_samples(bounds, n_wrench_samples, rng)
         samples = _to_body(bounds, samples_b, R0)
-        start = (math.inf, None)
+        start: tuple[float, list[float] | None] = (math.inf, None)
         for ub, u in zip(samples_b, samples, strict=True):
             alpha, _ = socp.solve(u_h, u)
             n_total += 1
@@ -419,7 +431,7 @@ def check_wrench_capability(
                 if ep is not None:
                     start = (alpha, [t, psi, *ep])
         if start[1] is not None:
-            starts.append(start)
+            starts.append((start[0], start[1]))
 
     attitude_free = bounds.force_frame == "world" and tilt_max_rad > 0
     if not attitude_free:
@@ -434,19 +446,52 @@ def check_wrench_capability(
             R0f, uhf = res["hover_fail"]
             return report(-1.0, R0f, uhf, False, n_total)
         if res["alpha"] < worst[0]:
+            # below alpha0 >= worst[0]: the search improved, so it set R0 and u
+            assert res["R0"] is not None and res["u"] is not None
             worst = (res["alpha"], res["R0"], res["u"])
     return report(worst[0] - 1.0, worst[1], worst[2], True, n_total)
 
 
-def _pattern_search(socp, bounds, tilt_max, attitude_free, alpha0, p0, max_evals, hover_ok):
+def _floats3(v: FloatArray) -> tuple[float, float, float]:
+    """A 3-vector as a tuple of floats."""
+    x, y, z = (float(c) for c in v)
+    return x, y, z
+
+
+def _floats6(v: FloatArray) -> tuple[float, float, float, float, float, float]:
+    """A 6-vector (a wrench) as a tuple of floats."""
+    a, b, c, d, e, f = (float(x) for x in v)
+    return a, b, c, d, e, f
+
+
+class _SearchResult(TypedDict):
+    """What :func:`_pattern_search` found (R0 and u: None until alpha improved)."""
+
+    n: int  # SOCPs solved for trial samples
+    hover_fail: tuple[FloatArray, FloatArray] | None  # (R0, u_h) of a hover-infeasible trial
+    alpha: float
+    R0: FloatArray | None
+    u: FloatArray | None
+
+
+def _pattern_search(
+    socp: AlphaSocp,
+    bounds: WrenchBounds,
+    tilt_max: float,
+    attitude_free: bool,
+    alpha0: float,
+    p0: Sequence[float],
+    max_evals: int,
+    hover_ok: dict[tuple[float, float], bool],
+) -> _SearchResult:
     """Coordinate search lowering alpha* over p = (t, psi, th, lam, phi, sz).
 
     t (tilt angle) stays in [0, tilt_max]; sz (vertical end) is kept. A trial attitude
     whose hover is infeasible ends the search with ``hover_fail`` set.
     """
-    out = {"n": 0, "hover_fail": None, "alpha": alpha0, "R0": None, "u": None}
+    out: _SearchResult = {"n": 0, "hover_fail": None, "alpha": alpha0, "R0": None, "u": None}
 
-    def evaluate(p):
+    def evaluate(p: Sequence[float]) -> tuple[float, FloatArray, FloatArray]:
         t, psi, th, lam, phi, sz = p
         R0 = _tilt(t, psi)
         u_h = bounds.hover_wrench_body(R0)
@@ -477,7 +522,7 @@ def _pattern_search(socp, bounds, tilt_max, attitude_free, alpha0, p0, max_evals
                 if out["hover_fail"] is not None:
                     return out
                 if a < out["alpha"]:
-                    out.update(alpha=a, R0=R0, u=u)
+                    out.update({"alpha": a, "R0": R0, "u": u})
                     p, improved = q, True
                     break
             if out["n"] >= max_evals:
