@@ -47,6 +47,7 @@ from dataclasses import dataclass
 
 import clarabel
 import numpy as np
+import numpy.typing as npt
 import scipy.sparse as sp
 from scipy.spatial import HalfspaceIntersection
 
@@ -54,6 +55,7 @@ from iap.errors import IapError
 from iap.model.capability import AlphaSocp
 from iap.model.force_cones import model_force_cones
 from iap.model.platform import PlatformModel
+from iap.model.types import FloatArray
 from iap.so3 import hat
 
 MAX_SHRINK_ROUNDS = 8
@@ -61,7 +63,7 @@ SHRINK_TOL = 1e-6  # solver tolerance: stay strictly inside
 _SOLVED = (clarabel.SolverStatus.Solved, clarabel.SolverStatus.AlmostSolved)
 
 
-def fibonacci_sphere(n: int) -> np.ndarray:
+def fibonacci_sphere(n: int) -> FloatArray:
     """n nearly uniform unit vectors (n, 3)."""
     i = np.arange(n) + 0.5
     polar = np.arccos(1 - 2 * i / n)
@@ -71,7 +73,7 @@ def fibonacci_sphere(n: int) -> np.ndarray:
     )
 
 
-def force_facet_normals(cone_rad: float, n_facets: int) -> np.ndarray:
+def force_facet_normals(cone_rad: float, n_facets: int) -> FloatArray:
     """Outward facet normals for a force polytope around -e3 (body), about n_facets + 2.
 
     The slices of W are cones of half-angle ~cone_rad about -e3 capped by the thrust
@@ -100,10 +102,12 @@ def force_facet_normals(cone_rad: float, n_facets: int) -> np.ndarray:
     return np.array(rings)
 
 
-def polytope_vertices(normals: np.ndarray, bounds: np.ndarray, interior: np.ndarray):
+def polytope_vertices(
+    normals: FloatArray, bounds: FloatArray, interior: npt.ArrayLike
+) -> FloatArray:
     """Vertices of {x : normals x <= bounds} (3-D), given a strictly interior point."""
     hs = HalfspaceIntersection(np.hstack([normals, -bounds[:, None]]), np.asarray(interior))
-    v = hs.intersections
+    v: FloatArray = hs.intersections
     return v[np.isfinite(v).all(axis=1)]
 
 
@@ -111,23 +115,23 @@ def polytope_vertices(normals: np.ndarray, bounds: np.ndarray, interior: np.ndar
 class ProducibleSet:
     """W_in = T x F_in (body frame): torque polytope and force polytope, A x <= b."""
 
-    torque_normals: np.ndarray  # (K_T, 3)
-    torque_bounds: np.ndarray  # (K_T,) N m
-    force_normals: np.ndarray  # (K_F, 3) unit normals, body frame
-    force_bounds: np.ndarray  # (K_F,) N
-    force_center_n: np.ndarray  # (3,) c: hover force at R0 = I, body
+    torque_normals: FloatArray  # (K_T, 3)
+    torque_bounds: FloatArray  # (K_T,) N m
+    force_normals: FloatArray  # (K_F, 3) unit normals, body frame
+    force_bounds: FloatArray  # (K_F,) N
+    force_center_n: FloatArray  # (3,) c: hover force at R0 = I, body
     shrink: float  # smallest inner/outer offset ratio of the cone facets (error 1 - s)
     n_socps: int
     elapsed_s: float
 
-    def force_excess(self, F_body: np.ndarray) -> float:
+    def force_excess(self, F_body: npt.ArrayLike) -> float:
         """Largest excess of a body-frame force over F_in's facets (N, <= 0 inside)."""
         return float(np.max(self.force_normals @ np.asarray(F_body) - self.force_bounds))
 
-    def torque_excess(self, tau_body: np.ndarray) -> float:
+    def torque_excess(self, tau_body: npt.ArrayLike) -> float:
         return float(np.max(self.torque_normals @ np.asarray(tau_body) - self.torque_bounds))
 
-    def contains(self, u_body: np.ndarray, tol: float = 1e-9) -> bool:
+    def contains(self, u_body: npt.ArrayLike, tol: float = 1e-9) -> bool:
         u = np.asarray(u_body, dtype=float)
         return self.force_excess(u[:3]) <= tol and self.torque_excess(u[3:]) <= tol
 
@@ -158,7 +162,7 @@ class _SupportSocp:
         self._settings.verbose = False
         self.n = n
 
-    def solve(self, normal: np.ndarray, torque: np.ndarray) -> float:
+    def solve(self, normal: FloatArray, torque: FloatArray) -> float:
         """Support value of the force slice at ``torque`` along ``normal`` (-inf if empty)."""
         q = -np.tile(np.asarray(normal, dtype=float), self.n)
         b = self._b.copy()
@@ -181,8 +185,8 @@ def force_box_bound_n(hover_force_n: float, force_h_n: float, force_z_n: float) 
 
 def compute_producible_set(
     model: PlatformModel,
-    torque_normals: np.ndarray,
-    torque_bounds: np.ndarray,
+    torque_normals: FloatArray,
+    torque_bounds: FloatArray,
     box_half_width_n: float,
     n_force_facets: int = 32,
 ) -> ProducibleSet:
@@ -203,21 +207,23 @@ def compute_producible_set(
 class _ArrayKey:
     """Hashable wrapper of an array (by value) for the cache."""
 
-    def __init__(self, a):
+    def __init__(self, a: npt.ArrayLike) -> None:
         self.a = np.asarray(a, dtype=float)
         self._h = hash((self.a.shape, self.a.tobytes()))
 
-    def __hash__(self):
+    def __hash__(self) -> int:
         return self._h
 
-    def __eq__(self, other):
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, _ArrayKey):
+            return NotImplemented
         return self.a.shape == other.a.shape and np.array_equal(self.a, other.a)
 
 
 class _ModelKey(_ArrayKey):
     """A platform model keyed by what W depends on: arms, thrust ranges, cones, weight."""
 
-    def __init__(self, model: PlatformModel):
+    def __init__(self, model: PlatformModel) -> None:
         self.model = model
         super().__init__(
             np.concatenate(
@@ -233,7 +239,9 @@ class _ModelKey(_ArrayKey):
 
 
 @functools.lru_cache(maxsize=16)
-def _compute_cached(mkey, tn_key, tb_key, box, n_facets) -> ProducibleSet:
+def _compute_cached(
+    mkey: _ModelKey, tn_key: _ArrayKey, tb_key: _ArrayKey, box: float, n_facets: int
+) -> ProducibleSet:
     t0 = time.perf_counter()
     model: PlatformModel = mkey.model
     tn, tb = tn_key.a, tb_key.a
