@@ -6,9 +6,15 @@ inside every joint cone and thrust range) and ``min_norm`` (the paper's eq. 7).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from iap.allocation.base import Allocation, Allocator
 from iap.allocation.constrained import ConstrainedAllocator
 from iap.allocation.min_norm import MinNormAllocator
+
+if TYPE_CHECKING:
+    from iap.model.platform import PlatformModel
+    from iap.scenario.schema import AllocationConfig
 
 ALLOCATORS: dict[str, type[Allocator]] = {
     ConstrainedAllocator.kind: ConstrainedAllocator,
@@ -16,7 +22,7 @@ ALLOCATORS: dict[str, type[Allocator]] = {
 }
 
 
-def make_allocator(config, model) -> Allocator:
+def make_allocator(config: AllocationConfig, model: PlatformModel) -> Allocator:
     """The allocator the scenario's ``[allocation]`` table names, for ``model``."""
     if config.kind == ConstrainedAllocator.kind:
         return ConstrainedAllocator(model, torque_weight=config.torque_weight)

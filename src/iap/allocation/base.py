@@ -20,11 +20,15 @@ register it in :data:`iap.allocation.ALLOCATORS`.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Collection
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
+import numpy.typing as npt
 
 from iap.model.platform import PlatformModel
+from iap.model.types import BoolArray, FloatArray, IntArray
 from iap.so3 import rotation_minimal_from_e3
 
 # Below this thrust (N) the direction of f_i is meaningless: keep the sub-UAV level.
@@ -33,37 +37,37 @@ _MIN_DIRECTION_THRUST_N = 1e-6
 
 @dataclass(frozen=True)
 class Allocation:
-    force_body_n: np.ndarray  # (n, 3) f_i
-    thrust_n: np.ndarray  # (n,) T_i commanded
-    attitude_cmd: np.ndarray  # (n, 3, 3) R_i commanded, world from sub-UAV body
-    joint_angle_rad: np.ndarray  # (n,) angle of d_i from the MP's z axis
-    outside_cone: np.ndarray  # (n,) bool
-    outside_thrust_range: np.ndarray  # (n,) bool
+    force_body_n: FloatArray  # (n, 3) f_i
+    thrust_n: FloatArray  # (n,) T_i commanded
+    attitude_cmd: FloatArray  # (n, 3, 3) R_i commanded, world from sub-UAV body
+    joint_angle_rad: FloatArray  # (n,) angle of d_i from the MP's z axis
+    outside_cone: BoolArray  # (n,) bool
+    outside_thrust_range: BoolArray  # (n,) bool
     # u0 - B f (body: N, N m): what the allocation could not produce (0 when exact)
-    residual_body: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    residual_body: FloatArray = field(default_factory=lambda: np.zeros(6))
 
 
 class Allocator(ABC):
-    kind = ""
+    kind: ClassVar[str] = ""
 
-    def __init__(self, model: PlatformModel):
+    def __init__(self, model: PlatformModel) -> None:
         self.model = model
         self.model_full = model  # self.model with the cones narrowed: set_cone_margin
         self.excluded: list[int] = []  # sub-UAV indices from 0
-        self.fixed_force_body_n: dict[int, np.ndarray] = {}  # excluded, still pushing
-        self.kept = np.arange(model.n)
+        self.fixed_force_body_n: dict[int, FloatArray] = {}  # excluded, still pushing
+        self.kept: IntArray = np.arange(model.n)
         self._rebuild()
 
     # ---- exclusion --------------------------------------------------------------------
-    def _kept_columns(self, excluded) -> np.ndarray:
+    def _kept_columns(self, excluded: Collection[int]) -> IntArray:
         keep = [i for i in range(self.model.n) if i not in excluded]
         return np.array([3 * i + k for i in keep for k in range(3)], dtype=int)
 
     def can_exclude(self, index: int) -> bool:
         B_r = self.model.allocation_matrix[:, self._kept_columns([*self.excluded, index])]
-        return B_r.shape[1] >= 6 and np.linalg.matrix_rank(B_r) == 6
+        return B_r.shape[1] >= 6 and bool(np.linalg.matrix_rank(B_r) == 6)
 
-    def exclude(self, index: int, fixed_force_body_n=None) -> bool:
+    def exclude(self, index: int, fixed_force_body_n: npt.ArrayLike | None = None) -> bool:
         """Leave sub-UAV ``index`` out of the allocation; False if B would lose rank 6.
 
         ``fixed_force_body_n``: the force it still pushes with (3,), body frame (a motor
@@ -106,10 +110,10 @@ class Allocator(ABC):
         """Prepare for the sub-UAVs in ``self.kept`` (called at start and on exclusion)."""
 
     @abstractmethod
-    def _forces_kept(self, u0_body: np.ndarray) -> np.ndarray:
+    def _forces_kept(self, u0_body: FloatArray) -> FloatArray:
         """(3 len(kept),) forces of the kept sub-UAVs for u0."""
 
-    def forces(self, u0_body: np.ndarray) -> np.ndarray:
+    def forces(self, u0_body: npt.ArrayLike) -> FloatArray:
         """(n, 3) f, excluded sub-UAVs at zero (or at their fixed force)."""
         f = np.zeros((self.model.n, 3))
         u = np.asarray(u0_body, dtype=float)
@@ -119,7 +123,7 @@ class Allocator(ABC):
         f[self.kept] = self._forces_kept(u).reshape(-1, 3)
         return f
 
-    def allocate(self, u0_body: np.ndarray, R0: np.ndarray) -> Allocation:
+    def allocate(self, u0_body: npt.ArrayLike, R0: FloatArray) -> Allocation:
         m = self.model_full
         f = self.forces(u0_body)
         T = np.linalg.norm(f, axis=1)

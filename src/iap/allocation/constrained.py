@@ -24,6 +24,8 @@ path skips the SOCP whenever the minimum-norm solution is admissible.
 
 from __future__ import annotations
 
+from typing import Any
+
 import clarabel
 import numpy as np
 import scipy.sparse as sp
@@ -31,22 +33,26 @@ import scipy.sparse as sp
 from iap.allocation.base import Allocator
 from iap.model.force_cones import CONE_VACUOUS_RAD, inner_set_excess, sub_uav_force_cones
 from iap.model.platform import PlatformModel
+from iap.model.types import FloatArray
 
 _SOLVED = (clarabel.SolverStatus.Solved, clarabel.SolverStatus.AlmostSolved)
 FORCE_REGULARISATION = 1e-6  # eps of step 3 (1/N^2): picks the smallest forces among ties
 
 
 class _Socp:
-    """One Clarabel problem whose b (the wrench rows) changes per call."""
+    """One Clarabel problem whose b (the wrench rows) changes per call.
 
-    def __init__(self, P, q, A, b, cones):
+    P and A are scipy.sparse CSC matrices, ``cones`` Clarabel cone objects (no stubs)."""
+
+    def __init__(self, P: Any, q: FloatArray, A: Any, b: FloatArray, cones: list[Any]) -> None:
         self._P, self._q, self._A, self._b, self._cones = P, q, A, b, cones
         self._settings = clarabel.DefaultSettings()
         self._settings.verbose = False
         self._settings.presolve_enable = False  # keeps data updates allowed
-        self._solver = None
+        self._solver: Any = None  # a clarabel.DefaultSolver once built
 
-    def solve(self, b_head: np.ndarray):
+    def solve(self, b_head: FloatArray) -> Any:
+        """Clarabel's solution (``status``, ``x``) for b with its head replaced."""
         b = self._b.copy()
         b[: len(b_head)] = b_head
         if self._solver is None:
@@ -61,7 +67,7 @@ class _Socp:
 class ConstrainedAllocator(Allocator):
     kind = "constrained"
 
-    def __init__(self, model: PlatformModel, torque_weight: float = 100.0):
+    def __init__(self, model: PlatformModel, torque_weight: float = 100.0) -> None:
         self.torque_weight = float(torque_weight)
         self.calls = {"fast": 0, "exact": 0, "closest": 0, "projected": 0}
         super().__init__(model)
@@ -100,11 +106,11 @@ class ConstrainedAllocator(Allocator):
             cones,
         )
 
-    def _admissible(self, f: np.ndarray) -> bool:
+    def _admissible(self, f: FloatArray) -> bool:
         excess = inner_set_excess(f, self._tmin, self._tmax, self._cone)
         return bool(np.all(excess <= 1e-9))
 
-    def _forces_kept(self, u0_body: np.ndarray) -> np.ndarray:
+    def _forces_kept(self, u0_body: FloatArray) -> FloatArray:
         f = self._pinv @ u0_body
         if self._admissible(f):
             self.calls["fast"] += 1
@@ -121,7 +127,7 @@ class ConstrainedAllocator(Allocator):
         self.calls["projected"] += 1
         return self._project_each(f)
 
-    def _project_each(self, f: np.ndarray) -> np.ndarray:
+    def _project_each(self, f: FloatArray) -> FloatArray:
         """Each f_i moved into its inner set on its own (axial floor, cone, thrust cap):
         admissible, not the closest wrench; the last resort when the SOCPs fail."""
         f = f.reshape(-1, 3).copy()

@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from iap.allocation.base import Allocator
+from iap.model.types import FloatArray
 
 
 class MinNormAllocator(Allocator):
@@ -18,7 +19,7 @@ class MinNormAllocator(Allocator):
 
     def _rebuild(self) -> None:
         B_r = self.model.allocation_matrix[:, self._kept_columns(self.excluded)]
-        self._pinv = B_r.T @ np.linalg.inv(B_r @ B_r.T)
+        self._pinv: FloatArray = B_r.T @ np.linalg.inv(B_r @ B_r.T)
 
-    def _forces_kept(self, u0_body: np.ndarray) -> np.ndarray:
+    def _forces_kept(self, u0_body: FloatArray) -> FloatArray:
         return self._pinv @ u0_body
