@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from iap.analysis.runner import run_to_dir
 from iap.control.base import PlatformState
 from iap.control.geometric import attitude_terminal_law
 from iap.control.gmpc.backend import ChannelBackend, SolveStatus, StepStatus
@@ -19,7 +20,6 @@ from iap.control.gmpc.plan import PlanLimits, terminal_sets
 from iap.model.platform import PlatformModel
 from iap.scenario.loader import load_scenario, with_overrides
 from iap.sim.loop import Simulation
-from iap.sim.runner import run_to_dir
 from iap.so3 import E3, exp_so3
 
 

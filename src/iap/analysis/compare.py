@@ -1,7 +1,7 @@
 """Several controllers on one scenario: one table, overlaid figures, a diagnosis, a report.
 
 Each controller flies the same scenario (only ``controller.kind`` differs) through
-:func:`iap.sim.runner.run_to_dir` into ``OUT/<kind>/``, with its own full report. The
+:func:`iap.analysis.runner.run_to_dir` into ``OUT/<kind>/``, with its own full report. The
 comparison itself (``OUT/report.html``, ``OUT/comparison.json`` and the overlay PNGs)
 is built from the summaries and the trajectories those runs wrote.
 
@@ -25,11 +25,11 @@ from matplotlib.figure import Figure
 
 from iap.analysis.metrics import position_error_m, trajectory_attitude_error_deg
 from iap.analysis.plots import load_trajectory
+from iap.analysis.runner import run_to_dir
 from iap.control.registry import CONTROLLER_KINDS, controller_entry
 from iap.errors import FieldError
 from iap.scenario.loader import with_overrides
 from iap.scenario.schema import Scenario
-from iap.sim.runner import run_to_dir
 
 # A command counts as clipped when it lies this far outside U (N or N m).
 CLIP_TOL = 1e-6

@@ -2,7 +2,7 @@
 
 The run is rebuilt from the campaign folder alone (campaign.json: base scenario, seed,
 groups, --vary; :func:`iap.campaign.sampling.build_run`) and flown through
-:func:`iap.sim.runner.run_to_dir`. Every deterministic summary field is compared for
+:func:`iap.analysis.runner.run_to_dir`. Every deterministic summary field is compared for
 exact equality with the recorded row; wall-clock fields (wall time, real-time factor,
 solver timings) are not deterministic and are skipped. Exactness needs the same code:
 campaign.json records a fingerprint of the iap source, and a replay says when it differs.
@@ -15,11 +15,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from iap.analysis.runner import run_to_dir
 from iap.campaign.report import load_rows
 from iap.campaign.runner import SOLVER_PREFIX, code_fingerprint, flatten_summary, load_campaign
 from iap.campaign.sampling import build_run
 from iap.errors import CampaignError
-from iap.sim.runner import run_to_dir
 
 WALL_CLOCK_FIELDS = {"wall_time_s", "realtime_factor"}
 

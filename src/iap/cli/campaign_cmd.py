@@ -8,12 +8,12 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
+from iap.analysis.runner import check_out_dir
 from iap.campaign.sampling import CampaignSpec, check_fields, parse_groups, parse_vary
 from iap.cli.console import new_console
 from iap.cli.errors import OptionError, options
 from iap.cli.options import CONTROLLER_HELP
 from iap.scenario.loader import load_with_options
-from iap.sim.runner import check_out_dir
 
 #: Largest --runs (a campaign of a million runs is days on a cluster; more is a typo).
 MAX_RUNS = 1_000_000

@@ -22,11 +22,11 @@ from iap.analysis.compare import (
     parse_controllers,
     run_comparison,
 )
+from iap.analysis.runner import REPORT_FILE, check_out_dir, clear_run_files
 from iap.cli.console import new_console
 from iap.cli.errors import OptionError, options
 from iap.control.registry import CONTROLLER_KINDS, controller_entry
 from iap.scenario.loader import load_with_options
-from iap.sim.runner import REPORT_FILE, check_out_dir, clear_run_files
 
 
 @options({"out_dir": "--out", "controllers": "--controllers"})

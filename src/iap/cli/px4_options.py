@@ -74,7 +74,7 @@ def signings(mode: str, keys: list[str] | None, n: int, field: str = "--signing-
 
 
 def check_out_dir(path: Path) -> Path:
-    from iap.sim.runner import check_out_dir as check
+    from iap.analysis.runner import check_out_dir as check
 
     return check(path)
 

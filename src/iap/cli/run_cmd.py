@@ -8,12 +8,12 @@ from typing import Literal
 import typer
 from rich.console import Console
 
+from iap.analysis.runner import REPORT_FILE, check_out_dir, check_run_dir, run_files_in, run_to_dir
 from iap.cli.console import new_console, sim_progress
 from iap.cli.errors import OptionError, options
 from iap.cli.options import CONTROLLER_HELP, FORCE_HELP
 from iap.scenario.loader import load_with_options
 from iap.scenario.schema import scenario_warnings
-from iap.sim.runner import REPORT_FILE, check_out_dir, check_run_dir, run_files_in, run_to_dir
 
 #: Exit code of a finished run by its status (README "Exit codes").
 EXIT_BY_STATUS = {

@@ -27,9 +27,9 @@ from iap.control.base import (
     PlatformState,
     Reference,
 )
+from iap.fields import PositiveFloat, StrictBool, StrictModel
 from iap.model.platform import PlatformModel
 from iap.model.wrench_set import WrenchBounds
-from iap.scenario.fields import PositiveFloat, StrictBool, StrictModel
 from iap.so3 import E3
 
 

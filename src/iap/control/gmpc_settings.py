@@ -11,7 +11,7 @@ from typing import Annotated
 
 from pydantic import Field, Strict
 
-from iap.scenario.fields import NonNegFloat, PositiveFloat, StrictBool, StrictModel
+from iap.fields import NonNegFloat, PositiveFloat, StrictBool, StrictModel
 
 
 class GmpcWeights(StrictModel):

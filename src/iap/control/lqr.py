@@ -38,9 +38,9 @@ from iap.control.base import (
     PlatformState,
     Reference,
 )
+from iap.fields import PositiveFloat, StrictModel
 from iap.model.platform import PlatformModel
 from iap.model.wrench_set import WrenchBounds
-from iap.scenario.fields import PositiveFloat, StrictModel
 from iap.so3 import E3, log_so3
 
 

@@ -35,9 +35,9 @@ from iap.control.base import (
     PlatformState,
     Reference,
 )
+from iap.fields import NonNegFloat, PositiveFloat, StrictModel
 from iap.model.platform import PlatformModel
 from iap.model.wrench_set import WrenchBounds
-from iap.scenario.fields import NonNegFloat, PositiveFloat, StrictModel
 from iap.so3 import E3, vee
 
 # Relative change below which the clip to U counts as "not clipped" (round-off of the

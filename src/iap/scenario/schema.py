@@ -15,14 +15,14 @@ import numpy as np
 from pydantic import AfterValidator, Field, Strict, create_model, model_validator
 from pydantic_core import PydanticCustomError
 
-from iap.scenario.fields import MAX_ABS as MAX_ABS  # part of the schema's contract
-from iap.scenario.fields import (
+from iap.fields import MAX_ABS as MAX_ABS  # part of the schema's contract
+from iap.fields import (
     NonNegFloat,
     Number,
     PositiveFloat,
     StrictBool,
 )
-from iap.scenario.fields import StrictModel as _Strict
+from iap.fields import StrictModel as _Strict
 
 #: Longest duration_s (s): the trajectory is logged at the outer rate, so an unbounded
 #: duration fills the disk (1 h at 50 Hz: 180 000 rows, ~200 MB of CSV).

@@ -1,8 +1,9 @@
 """Strict field types shared by the scenario schema and the controllers' settings tables.
 
-They live apart from :mod:`iap.scenario.schema` so that a controller module can define
-its own ``[controller.<kind>]`` settings model (iap.control.registry) while the schema
-builds its ``[controller]`` section from the registry, without an import cycle.
+They sit below every layer (like ``so3`` and ``errors``): a controller module defines its
+own ``[controller.<kind>]`` settings model with them (iap.control.registry), and the
+schema, a layer above the controllers, builds its ``[controller]`` section from the
+registry.
 """
 
 from __future__ import annotations
