@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from iap.control import geometric, lqr, pid
 from iap.control.base import ControllerContext, ControllerEntry, OuterController
-from iap.control.gmpc_settings import GmpcConfig
+from iap.control.gmpc.settings import GmpcConfig
 from iap.errors import ScenarioError
 
 
