@@ -25,9 +25,9 @@ def _fly(make, duration_s: float = 2.0):
     seen = []
     compute = ctrl.compute
 
-    def record(state, ref):
-        out = compute(state, ref)
-        seen.append((state, ref, out))
+    def record(state, reference):
+        out = compute(state, reference)
+        seen.append((state, reference.at(state.t_s), out))
         return out
 
     ctrl.compute = record
@@ -52,7 +52,9 @@ def _check_flight(sim, result, seen):
 def test_naive_acados_flies_paper_flight():
     from iap.bench.naive_acados import NaiveAcadosMpc
 
-    sim, result, seen = _fly(lambda sim, sc: NaiveAcadosMpc(sim.model, sim.bounds, sc))
+    sim, result, seen = _fly(
+        lambda sim, sc: NaiveAcadosMpc(sim.model, sim.bounds, sc, sim.reference)
+    )
     _check_flight(sim, result, seen)
     assert all(out.info["status"] in (0, 2) for _, _, out in seen)
 
@@ -62,7 +64,7 @@ def test_dompc_flies_paper_flight():
     from iap.bench.dompc import DoMpcController
 
     sim, result, seen = _fly(
-        lambda sim, sc: DoMpcController(sim.model, sim.bounds, sc, horizon_steps=10)
+        lambda sim, sc: DoMpcController(sim.model, sim.bounds, sc, sim.reference, horizon_steps=10)
     )
     _check_flight(sim, result, seen)
     assert result.controller_stats["horizon_steps"] == 10
@@ -78,4 +80,4 @@ def test_body_frame_bounds_are_refused_with_the_field_named(name):
     else:  # refused before do-mpc is imported
         from iap.bench.dompc import DoMpcController as Controller
     with pytest.raises(ScenarioError, match="limits.force_frame"):
-        Controller(sim.model, sim.bounds, sc)
+        Controller(sim.model, sim.bounds, sc, sim.reference)

@@ -17,6 +17,7 @@ from iap.control.geometric import attitude_terminal_law
 from iap.control.gmpc.backend import ChannelBackend, SolveStatus, StepStatus
 from iap.control.gmpc.plan import PlanLimits, terminal_sets
 from iap.model.platform import PlatformModel
+from iap.reference import reference_from_scenario
 from iap.scenario.loader import load_scenario, with_overrides
 from iap.sim.loop import Simulation
 from iap.sim.runner import run_to_dir
@@ -105,7 +106,7 @@ def test_first_input_matches_discrete_lqr_at_small_errors():
     sim = Simulation(sc)
     c = sim.controller
     state = sim.initial_state()
-    out = c.compute(_platform_state(state), sim.reference(0.0))
+    out = c.compute(_platform_state(state), sim.reference)
     R0 = state.R[0]
     tau = out.u0_unclipped_body[3:]
     dF = R0 @ out.u0_unclipped_body[:3] + c.m * c.g * E3
@@ -180,7 +181,7 @@ def test_terminal_sets_are_certified_and_hold_on_fresh_samples(name):
     sc = _random_layout_scenario(3) if name == "layout" else load_scenario(name)
     model = PlatformModel.from_scenario(sc)
     plan = PlanLimits.from_scenario(sc, model)
-    rot, trans = terminal_sets(sc, model, plan)
+    rot, trans = terminal_sets(sc, model, plan, reference_from_scenario(sc, model.com_in_mp_m))
     assert rot.certified and trans.certified, (rot.describe(), trans.describe())
     assert rot.level > 0 and trans.level > 0
     if sc.target.trajectory is not None:
@@ -320,7 +321,7 @@ def test_real_time_iteration_tracks_the_converged_solution():
     sc = with_overrides(load_scenario("paper-flight"), **{"duration_s": 1.0})
     rti = Simulation(sc).run().trajectory
     sim = Simulation(sc)
-    sim.controller = GmpcController(sim.model, sim.bounds, sc, backend="ipopt")
+    sim.controller = GmpcController(sim.model, sim.bounds, sc, sim.reference, backend="ipopt")
     conv = sim.run()
     assert conv.controller_stats["failures"] == {"status": 0, "nan": 0, "timeout": 0}
     cols = [f"u_cmd_{s}" for s in ("fx_n", "fy_n", "fz_n", "tx_nm", "ty_nm", "tz_nm")]

@@ -7,11 +7,12 @@ from scipy.signal import cont2discrete
 from scipy.spatial.transform import Rotation
 
 from iap.analysis.metrics import position_error_m, trajectory_attitude_error_deg
-from iap.control.base import PlatformState, Reference
+from iap.control.base import PlatformState
 from iap.control.registry import CONTROLLER_KINDS, make_controller
 from iap.errors import ScenarioError
 from iap.model.platform import PlatformModel
 from iap.model.wrench_set import WrenchBounds
+from iap.reference import Constant, Reference, reference_from_scenario
 from iap.scenario.loader import load_scenario, with_overrides
 from iap.sim.loop import Simulation
 from iap.so3 import E3, matrix_from_rotvec
@@ -21,7 +22,8 @@ def _controller(**overrides):
     sc = with_overrides(load_scenario("paper-flight"), **({"controller.kind": "lqr"} | overrides))
     model = PlatformModel.from_scenario(sc)
     bounds = WrenchBounds.from_limits(sc.limits, model.mass_total_kg, model.gravity_mps2)
-    return make_controller("lqr", sc, model, bounds), sc, model, bounds
+    target = reference_from_scenario(sc, model.com_in_mp_m)
+    return make_controller("lqr", sc, model, bounds, target), sc, model, bounds
 
 
 def _independent_problem(sc, model):
@@ -81,7 +83,7 @@ def test_zero_error_gives_the_inverse_dynamics_of_eqs_1_2():
         w_radps=w,
         dw_radps2=np.array([0.05, -0.02, 0.01]),
     )
-    out = ctrl.compute(PlatformState(0.0, ref.p_m, ref.v_mps, R, w), ref)
+    out = ctrl.compute(PlatformState(0.0, ref.p_m, ref.v_mps, R, w), Constant(ref))
     m, J, g = model.mass_total_kg, model.inertia_total_kgm2, model.gravity_mps2
     F0, tau0 = out.u0_body[:3], out.u0_body[3:]
     np.testing.assert_allclose(g * E3 + R @ F0 / m, ref.a_mps2, atol=1e-12)  # eq. (1)
@@ -124,7 +126,7 @@ def test_output_is_always_inside_u():
         s = PlatformState(
             0.0, rng.uniform(-15, 15, 3), rng.uniform(-4, 4, 3), R, rng.uniform(-3, 3, 3)
         )
-        out = ctrl.compute(s, ref)
+        out = ctrl.compute(s, Constant(ref))
         assert bounds.violation(out.u0_body, R) < 1e-9
         outside += bounds.violation(out.u0_unclipped_body, R) > 1e-6
     assert outside > 250
@@ -136,10 +138,10 @@ def test_projection_is_what_keeps_a_large_error_in_u():
     ctrl, _, _, bounds = _controller()
     ref = Reference(p_m=np.array([-10.0, -8.0, -2.0]), R=np.eye(3))
     far = PlatformState(0.0, np.zeros(3), np.zeros(3), np.eye(3), np.zeros(3))
-    out = ctrl.compute(far, ref)
+    out = ctrl.compute(far, Constant(ref))
     assert bounds.violation(out.u0_unclipped_body, np.eye(3)) > 50.0
     assert bounds.violation(out.u0_body, np.eye(3)) == pytest.approx(0.0, abs=1e-9)
     np.testing.assert_allclose(out.u0_body, bounds.project(out.u0_unclipped_body, np.eye(3)))
     near = PlatformState(0.0, ref.p_m + 0.01, np.zeros(3), np.eye(3), np.zeros(3))
-    out = ctrl.compute(near, ref)
+    out = ctrl.compute(near, Constant(ref))
     np.testing.assert_array_equal(out.u0_body, out.u0_unclipped_body)

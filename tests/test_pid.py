@@ -3,11 +3,12 @@
 import numpy as np
 import pytest
 
-from iap.control.base import PlatformState, Reference
+from iap.control.base import PlatformState
 from iap.control.registry import CONTROLLER_KINDS, make_controller
 from iap.errors import ScenarioError
 from iap.model.platform import PlatformModel
 from iap.model.wrench_set import WrenchBounds
+from iap.reference import Constant, Reference, reference_from_scenario
 from iap.scenario.loader import load_scenario, with_overrides
 from iap.sim.loop import Simulation
 from iap.so3 import matrix_from_rotvec
@@ -82,14 +83,15 @@ def _controller(anti_windup):
     )
     model = PlatformModel.from_scenario(sc)
     bounds = WrenchBounds.from_limits(sc.limits, model.mass_total_kg, model.gravity_mps2)
-    return make_controller("pid", sc, model, bounds), bounds
+    target = reference_from_scenario(sc, model.com_in_mp_m)
+    return make_controller("pid", sc, model, bounds, target), bounds
 
 
 @pytest.mark.parametrize("mode", ["back_calculation", "clamping", "none"])
 def test_anti_windup_bounds_the_integral_under_saturation(mode):
     """Held 13 m away for 20 s (always clipped): the integral grows only without anti-windup."""
     ctrl, bounds = _controller(mode)
-    ref = Reference(p_m=np.array([-10.0, -8.0, -2.0]), R=np.eye(3))
+    ref = Constant(Reference(p_m=np.array([-10.0, -8.0, -2.0]), R=np.eye(3)))
     history = []
     for k in range(1000):
         s = PlatformState(k * 0.02, np.zeros(3), np.zeros(3), np.eye(3), np.zeros(3))

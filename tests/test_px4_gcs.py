@@ -7,11 +7,11 @@ import time
 import numpy as np
 import pytest
 
-from iap.control.base import Reference
 from iap.px4.frames import euler_321_from_matrix, matrix_from_euler_321, yaw_rad
 from iap.px4.gcs import INT16_INVALID, GcsTargetSource, StickMap
 from iap.px4.gcs_send import GcsSender
 from iap.px4.mavlink import mavlink2
+from iap.reference import Reference
 from iap.scenario.loader import load_scenario, with_overrides
 from iap.sim.link import MirroredLink
 from iap.sim.loop import Simulation

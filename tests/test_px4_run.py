@@ -11,7 +11,6 @@ import pytest
 
 from iap.analysis.plots import load_trajectory
 from iap.cli.app import main
-from iap.control.base import Reference
 from iap.px4.bridge import LinkSpec, Px4Bridge
 from iap.px4.endpoint import Px4LikeEndpoint
 from iap.px4.gcs import GcsTargetSource, StickMap
@@ -19,6 +18,7 @@ from iap.px4.gcs_send import GcsSender
 from iap.px4.mavlink import Signing
 from iap.px4.run import run_bridge
 from iap.px4.thrust_map import ThrustMap
+from iap.reference import Reference
 from iap.scenario.loader import load_scenario, with_overrides
 from iap.so3 import exp_so3, matrix_from_quat_wxyz
 

@@ -17,7 +17,6 @@ import numpy as np
 import pytest
 
 import iap
-from iap.control.base import Reference
 from iap.px4.bridge import LinkSpec
 from iap.px4.endpoint import Px4LikeEndpoint
 from iap.px4.gcs import GcsTargetSource, StickMap
@@ -25,6 +24,7 @@ from iap.px4.gcs_send import GcsSender
 from iap.px4.mavlink import Signing, mavlink2, mavutil, open_link
 from iap.px4.run import run_bridge
 from iap.px4.vehicle_protocol import PX4_MAIN_MODE_OFFBOARD, px4_custom_mode
+from iap.reference import Reference
 from iap.scenario.loader import load_scenario, with_overrides
 
 TIMEOUT_S = 5.0  # loopback delivers in microseconds; this only bounds a failure
@@ -44,7 +44,9 @@ def free_udp_port() -> int:
 @pytest.fixture
 def link(tmp_path):
     src = GcsTargetSource(
-        "udpin:127.0.0.1:0", np.zeros(3), StickMap(2.0, math.radians(35.0)),
+        "udpin:127.0.0.1:0",
+        np.zeros(3),
+        StickMap(2.0, math.radians(35.0)),
         tlog=tmp_path / "platform.tlog",
     )
     gcs = GcsSender(f"udpout:127.0.0.1:{src.port}", tlog=tmp_path / "station.tlog")
@@ -111,8 +113,19 @@ def test_other_modes_and_unknown_commands_are_unsupported_by_long_and_int(link):
     serve(src)
     assert ack_for(gcs, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM).result == UNSUPPORTED
     gcs.conn.mav.command_int_send(
-        1, 1, mavlink2.MAV_FRAME_GLOBAL, mavlink2.MAV_CMD_DO_REPOSITION, 0, 0,
-        -1.0, 0.0, 0.0, math.nan, 473977418, 85455939, 500.0,
+        1,
+        1,
+        mavlink2.MAV_FRAME_GLOBAL,
+        mavlink2.MAV_CMD_DO_REPOSITION,
+        0,
+        0,
+        -1.0,
+        0.0,
+        0.0,
+        math.nan,
+        473977418,
+        85455939,
+        500.0,
     )
     serve(src)
     assert ack_for(gcs, mavlink2.MAV_CMD_DO_REPOSITION).result == UNSUPPORTED
@@ -226,7 +239,10 @@ def test_both_ends_tlogs_hold_every_packet_with_wall_clock_timestamps(link, tmp_
     assert (target.x, target.y, target.z, target.yaw) == pytest.approx((4.0, -1.0, -2.5, 0.5))
     from_platform = [m.get_type() for m in platform if m.get_srcSystem() == 1]
     assert from_platform == [  # the echo, the ACK, then the heartbeat the station unlocked
-        "POSITION_TARGET_LOCAL_NED", "ATTITUDE_TARGET", "COMMAND_ACK", "HEARTBEAT"
+        "POSITION_TARGET_LOCAL_NED",
+        "ATTITUDE_TARGET",
+        "COMMAND_ACK",
+        "HEARTBEAT",
     ]
     assert [m.get_type() for m in station if m.get_srcSystem() == 1] == from_platform
 
@@ -270,15 +286,17 @@ def test_mavsdk_connects_starts_offboard_and_flies_a_position_target(
 
     port = free_udp_port()
     sc = with_overrides(
-        load_scenario("paper-flight"), duration_s=6.0,
+        load_scenario("paper-flight"),
+        duration_s=6.0,
         **{"target.position_m": (0.0, 0.0, 0.0), "target.attitude_rotvec_rad": (0.0, 0.0, 0.0)},
     )
     eps = [Px4LikeEndpoint("udpin:127.0.0.1:0", i + 1).start() for i in range(3)]
     seen: dict = {}
     errors: list = []
     plugins: list = []
-    sdk = mavsdk.Mavsdk(mavsdk.Configuration.create_with_component_type(
-        mavsdk.ComponentType.GROUND_STATION))
+    sdk = mavsdk.Mavsdk(
+        mavsdk.Configuration.create_with_component_type(mavsdk.ComponentType.GROUND_STATION)
+    )
 
     def station():  # what a MAVSDK user writes, each step bounded by its own timeout
         try:
@@ -315,9 +333,13 @@ def test_mavsdk_connects_starts_offboard_and_flies_a_position_target(
 
     try:
         rep = run_bridge(
-            sc, [LinkSpec(f"udpout:127.0.0.1:{ep.port}", i + 1) for i, ep in enumerate(eps)],
-            tmp_path / "out", realtime=True, gcs_url=platform_url.format(port=port),
-            on_step=on_step, tlog_dir=tmp_path / "tlog",
+            sc,
+            [LinkSpec(f"udpout:127.0.0.1:{ep.port}", i + 1) for i, ep in enumerate(eps)],
+            tmp_path / "out",
+            realtime=True,
+            gcs_url=platform_url.format(port=port),
+            on_step=on_step,
+            tlog_dir=tmp_path / "tlog",
         )
         seen["thread"].join(timeout=TIMEOUT_S)
     finally:
@@ -351,8 +373,9 @@ def test_px4_endpoint_answers_commands_and_pings_too():
     with Px4LikeEndpoint("udpin:127.0.0.1:0", 3) as ep:
         gcs = GcsSender(f"udpout:127.0.0.1:{ep.port}", platform_system_id=3)
         gcs.conn.mav.ping_send(99, 7, 0, 0)
-        command_long(gcs, mavlink2.MAV_CMD_REQUEST_MESSAGE, mavlink2.MAVLINK_MSG_ID_ATTITUDE,
-                     target=(3, 1))
+        command_long(
+            gcs, mavlink2.MAV_CMD_REQUEST_MESSAGE, mavlink2.MAVLINK_MSG_ID_ATTITUDE, target=(3, 1)
+        )
         command_long(gcs, mavlink2.MAV_CMD_NAV_TAKEOFF, target=(3, 1))
         deadline = time.monotonic() + TIMEOUT_S
         got = {}
@@ -377,8 +400,21 @@ def test_cli_tlog_on_every_link(tmp_path, capsys):
     try:
         links = ",".join(f"udpout:127.0.0.1:{ep.port}" for ep in eps)
         code = main(
-            ["px4-bridge", "paper-flight", "--links", links, "--no-realtime", "--duration", "1",
-             "--gcs", "udpin:127.0.0.1:0", "--out", str(tmp_path / "out"), "--tlog", str(tlogs)]
+            [
+                "px4-bridge",
+                "paper-flight",
+                "--links",
+                links,
+                "--no-realtime",
+                "--duration",
+                "1",
+                "--gcs",
+                "udpin:127.0.0.1:0",
+                "--out",
+                str(tmp_path / "out"),
+                "--tlog",
+                str(tlogs),
+            ]
         )
     finally:
         for ep in eps:
@@ -389,7 +425,11 @@ def test_cli_tlog_on_every_link(tmp_path, capsys):
     assert "GCS link: mode AUTO_MISSION, 0 COMMAND_ACK sent" in err
     assert f".tlog files in {tlogs}" in err
     assert sorted(p.name for p in tlogs.iterdir()) == [
-        "gcs.tlog", "link-0.tlog", "link-1.tlog", "link-2.tlog"]
+        "gcs.tlog",
+        "link-0.tlog",
+        "link-1.tlog",
+        "link-2.tlog",
+    ]
     assert (tlogs / "gcs.tlog").stat().st_size == 0  # udpin, nobody heard: nothing on the wire
     for i in range(3):
         log = read_tlog(tlogs / f"link-{i}.tlog")
@@ -397,17 +437,38 @@ def test_cli_tlog_on_every_link(tmp_path, capsys):
         assert len(setpoints) == 51 and all(m.target_system == i + 1 for m in setpoints)
         assert any(m.get_type() == "HEARTBEAT" and m.get_srcSystem() == i + 1 for m in log)
     port = free_udp_port()
-    code = main(["px4-endpoint", "--links", f"udpin:127.0.0.1:{port}", "--duration", "0.2",
-                 "--tlog", str(tlogs)])
+    code = main(
+        [
+            "px4-endpoint",
+            "--links",
+            f"udpin:127.0.0.1:{port}",
+            "--duration",
+            "0.2",
+            "--tlog",
+            str(tlogs),
+        ]
+    )
     assert code == 0 and (tlogs / "endpoint-0.tlog").exists()
 
 
 def test_an_unwritable_tlog_is_one_line(capsys):
     from iap.cli.app import main
 
-    code = main(["gcs-send", "udpout:127.0.0.1:9", "--position", "1,2,3", "--wait-ack", "0",
-                 "--tlog", "/proc/iap-no-such-dir"])
+    code = main(
+        [
+            "gcs-send",
+            "udpout:127.0.0.1:9",
+            "--position",
+            "1,2,3",
+            "--wait-ack",
+            "0",
+            "--tlog",
+            "/proc/iap-no-such-dir",
+        ]
+    )
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1, err
-    assert err.startswith("error: option '--tlog': expected a writable file, got ") and \
-        "/proc/iap-no-such-dir/gcs-send.tlog" in err
+    assert (
+        err.startswith("error: option '--tlog': expected a writable file, got ")
+        and "/proc/iap-no-such-dir/gcs-send.tlog" in err
+    )

@@ -10,6 +10,7 @@ from iap.control.registry import CONTROLLER_KINDS, CONTROLLERS, controller_entry
 from iap.errors import ScenarioError
 from iap.model.platform import PlatformModel
 from iap.model.wrench_set import WrenchBounds
+from iap.reference import reference_from_scenario
 from iap.scenario.loader import load_scenario, with_overrides
 from iap.scenario.schema import ControllerConfig
 
@@ -31,7 +32,7 @@ def test_every_kind_builds_through_its_factory(kind):
     sc = with_overrides(load_scenario("paper-flight"), **{"controller.kind": kind})
     model = PlatformModel.from_scenario(sc)
     bounds = WrenchBounds.from_limits(sc.limits, model.mass_total_kg, model.gravity_mps2)
-    ctrl = make_controller(kind, sc, model, bounds)
+    ctrl = make_controller(kind, sc, model, bounds, reference_from_scenario(sc, model.com_in_mp_m))
     assert isinstance(ctrl, OuterController) and ctrl.kind == kind
     assert controller_entry(kind).kind == kind
 

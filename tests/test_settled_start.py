@@ -7,12 +7,13 @@ import numpy as np
 import pytest
 
 from iap.control.actuator_lag import ActuatorLag
-from iap.control.base import HoverTrim, PlatformState, Reference
+from iap.control.base import HoverTrim, PlatformState
 from iap.control.disturbance_observer import WrenchEstimator
 from iap.control.gmpc.plan import PlanLimits
 from iap.control.pid import PidController
 from iap.model.platform import PlatformModel
 from iap.model.wrench_set import WrenchBounds
+from iap.reference import Constant, Reference
 from iap.scenario.loader import load_scenario, with_overrides
 from iap.sim.loop import Simulation
 from iap.so3 import E3, matrix_from_rotvec
@@ -53,7 +54,7 @@ def test_pid_integrators_start_where_holding_the_trim_left_them():
         R @ np.array([0.5, 0.2, -model.hover_thrust_total_n * 1.05]), np.array([0.01, 0.0, -0.02])
     )
     pid.reset(trim)
-    ref = Reference(np.zeros(3), R)
+    ref = Constant(Reference(np.zeros(3), R))
     u = pid.compute(_state(0.0, R), ref).u0_unclipped_body
     assert np.allclose(R @ u[:3], trim.force_world_n) and np.allclose(u[3:], trim.torque_body_nm)
 

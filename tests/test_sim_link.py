@@ -7,7 +7,7 @@ import re
 import numpy as np
 
 from iap.bus.link import BusLink
-from iap.control.base import Reference
+from iap.reference import Reference
 from iap.scenario.loader import load_scenario, with_overrides
 from iap.sim.columns import LAYOUT, column_names
 from iap.sim.link import IdealLink, MirroredLink
@@ -83,7 +83,8 @@ def test_a_target_override_replaces_the_reference():
     res = sim.run(target=Up())
     tr = res.trajectory
     assert seen == list(tr["t_s"])
-    p0 = sim.reference(0.0).p_m - sim.reference(0.0).R @ sim.model.com_in_mp_m
+    ref0 = sim.reference.at(0.0)
+    p0 = ref0.p_m - ref0.R @ sim.model.com_in_mp_m
     assert np.allclose(tr["pd_z_m"], p0[2] - 0.1)
 
 

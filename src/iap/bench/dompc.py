@@ -44,7 +44,6 @@ from iap.control.base import (
     HoverTrim,
     OuterController,
     PlatformState,
-    Reference,
 )
 from iap.control.gmpc.plan import PlanLimits, terminal_sets
 from iap.control.gmpc.polytope import ball_polytope, disc_polygon
@@ -59,12 +58,15 @@ from iap.control.gmpc.problem import (
 )
 from iap.control.solver_stats import solve_time_stats
 from iap.errors import ScenarioError
+from iap.reference import Reference, ReferenceSource
 
 
 class DoMpcController(OuterController):
     kind = "do-mpc"
 
-    def __init__(self, model, bounds, scenario, horizon_steps=None, step_s=None):
+    def __init__(self, model, bounds, scenario, target, horizon_steps=None, step_s=None):
+        """``target``: the scenario's reference source (the terminal sets are made for
+        it; each step's reference comes with ``compute``)."""
         cfg, lim = scenario.controller.gmpc, scenario.limits
         if lim.force_frame != "world":
             raise ScenarioError("limits.force_frame", "'world' (benchmark)", lim.force_frame)
@@ -74,7 +76,7 @@ class DoMpcController(OuterController):
         self.m, self.g = model.mass_total_kg, model.gravity_mps2
         t0 = time.perf_counter()
         self.plan = PlanLimits.from_scenario(scenario, model)
-        self.term_r, self.term_t = terminal_sets(scenario, model, self.plan)
+        self.term_r, self.term_t = terminal_sets(scenario, model, self.plan, target)
         self.cos_tilt = math.cos(math.radians(lim.tilt_max_deg))
         self._rot = rotational_ocp(disturbance=False, lag=False)
         self._trans = translational_ocp(len(self.plan.obstacles), "world", lag=False)
@@ -195,7 +197,8 @@ class DoMpcController(OuterController):
             self._tvp["_tvp", k, "p_rot"] = p_rot
             self._tvp["_tvp", k, "p_trans"] = p_trans
 
-    def compute(self, state: PlatformState, ref: Reference) -> ControlOutput:
+    def compute(self, state: PlatformState, reference: ReferenceSource) -> ControlOutput:
+        ref = reference.at(state.t_s)
         if self._mpc is None:
             direction = ref.p_m - state.p_m
             if np.linalg.norm(direction) < 0.3:  # as gmpc: too close to tell a direction

@@ -52,19 +52,19 @@ def make_controller(name: str, sim: Simulation, sc) -> OuterController:
     if name == "gmpc":
         from iap.control.gmpc.controller import GmpcController
 
-        return GmpcController(sim.model, sim.bounds, sc)
+        return GmpcController(sim.model, sim.bounds, sc, sim.reference)
     if name == "ipopt":
         from iap.control.gmpc.controller import GmpcController
 
-        return GmpcController(sim.model, sim.bounds, sc, backend="ipopt")
+        return GmpcController(sim.model, sim.bounds, sc, sim.reference, backend="ipopt")
     if name == "acados-naive":
         from iap.bench.naive_acados import NaiveAcadosMpc
 
-        return NaiveAcadosMpc(sim.model, sim.bounds, sc)
+        return NaiveAcadosMpc(sim.model, sim.bounds, sc, sim.reference)
     if name == "do-mpc":
         from iap.bench.dompc import DoMpcController
 
-        return DoMpcController(sim.model, sim.bounds, sc)
+        return DoMpcController(sim.model, sim.bounds, sc, sim.reference)
     raise ValueError(f"unknown solver {name!r}")
 
 
@@ -123,8 +123,8 @@ class SolverResult:
         }
 
 
-def _states(sim: Simulation, traj: dict) -> list[tuple[PlatformState, object]]:
-    """(PlatformState, Reference) of every logged step (system COM, as controllers see)."""
+def _states(sim: Simulation, traj: dict) -> list[PlatformState]:
+    """The PlatformState of every logged step (system COM, as controllers see)."""
     out = []
     wc = sim.model.com_in_mp_m
     for k in range(len(traj["t_s"])):
@@ -133,7 +133,7 @@ def _states(sim: Simulation, traj: dict) -> list[tuple[PlatformState, object]]:
         v = np.array([traj[f"v_{a}_mps"][k] for a in "xyz"])
         w = np.array([traj[f"w_{a}_radps"][k] for a in "xyz"])
         t = float(traj["t_s"][k])
-        out.append((PlatformState(t, p, v, R, w), sim.reference(t)))
+        out.append(PlatformState(t, p, v, R, w))
     return out
 
 
@@ -161,9 +161,9 @@ def run_horizon(horizon: int, duration_s: float, solvers=SOLVERS, log=print) -> 
         ctrl = make_controller(name, sim, sc)
         ctrl.reset()
         times = []
-        for ps, r in states:
+        for ps in states:
             t0 = time.perf_counter()
-            ctrl.compute(ps, r)
+            ctrl.compute(ps, sim.reference)
             times.append((time.perf_counter() - t0) * 1e3)
         fails = _failures(ctrl.stats())
         log(f"N = {horizon}: {name} in closed loop ...")

@@ -47,7 +47,6 @@ from iap.control.base import (
     HoverTrim,
     OuterController,
     PlatformState,
-    Reference,
 )
 from iap.control.gmpc.acados_env import acados_template
 from iap.control.gmpc.acados_solver import load_or_build
@@ -63,6 +62,7 @@ from iap.control.gmpc.problem import (
 )
 from iap.control.solver_stats import solve_time_stats
 from iap.errors import ScenarioError
+from iap.reference import Reference, ReferenceSource
 
 _BIG = 1e6  # finite upper bounds of one-sided h (huge ones slow HPIPM down)
 
@@ -144,7 +144,9 @@ def _load_solver(n_obs: int, N: int, dt: float):
 class NaiveAcadosMpc(OuterController):
     kind = "naive-acados"
 
-    def __init__(self, model, bounds, scenario, horizon_steps=None, step_s=None):
+    def __init__(self, model, bounds, scenario, target, horizon_steps=None, step_s=None):
+        """``target``: the scenario's reference source (the terminal sets are made for
+        it; each step's reference comes with ``compute``)."""
         cfg, lim = scenario.controller.gmpc, scenario.limits
         if lim.force_frame != "world":
             raise ScenarioError(
@@ -155,7 +157,7 @@ class NaiveAcadosMpc(OuterController):
         self.dt = float(step_s or cfg.step_s)
         self.m, self.g = model.mass_total_kg, model.gravity_mps2
         plan = PlanLimits.from_scenario(scenario, model)
-        term_r, term_t = terminal_sets(scenario, model, plan)
+        term_r, term_t = terminal_sets(scenario, model, plan, target)
         self._rot = rotational_ocp(disturbance=False, lag=False)
         self._trans = translational_ocp(len(plan.obstacles), "world", lag=False)
         t0 = time.perf_counter()
@@ -226,7 +228,8 @@ class NaiveAcadosMpc(OuterController):
         )
         return np.concatenate([p_rot, p_trans])
 
-    def compute(self, state: PlatformState, ref: Reference) -> ControlOutput:
+    def compute(self, state: PlatformState, reference: ReferenceSource) -> ControlOutput:
+        ref = reference.at(state.t_s)
         s, N = self._s, self.N
         x0 = np.concatenate([state.R.ravel(), state.w_radps, state.p_m, state.v_mps])
         t0 = time.perf_counter()

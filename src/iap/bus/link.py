@@ -43,7 +43,6 @@ from iap.bus.node import Measurement, NodeConfig
 from iap.bus.secoc import BROADCAST_KEY, SecOC
 from iap.bus.slave import SlaveNode
 from iap.bus.timing import BusTiming
-from iap.control.base import Reference
 from iap.errors import ScenarioError
 from iap.faults.reconfigure import (  # noqa: F401  (HOVER_*: imported from here by tests)
     HOVER_THRUST_MARGIN,
@@ -295,11 +294,6 @@ class BusLink:
                 continue
             self.exclusion_impossible = True
             self.master.event(t_s, EventKind.CONTROLLED_DESCENT, address=a, reason=r["detail"])
-
-    def reference(self, t_s: float, ref: Reference, p_com_m, v_com_mps, R0) -> Reference:
-        """The loop's reference (a controlled descent replaces it; see
-        :meth:`iap.faults.reconfigure.Reconfiguration.reference`)."""
-        return self.reconfiguration.reference(t_s, ref, p_com_m, v_com_mps, R0)
 
     def finish(self, duration_s: float | None = None) -> dict:
         """End of the run: close the node buses and return :meth:`summary`."""

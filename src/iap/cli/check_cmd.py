@@ -14,6 +14,7 @@ from iap.cli.errors import OptionError
 from iap.errors import IapError, ScenarioError
 from iap.model.platform import PlatformModel
 from iap.model.wrench_set import WrenchBounds
+from iap.reference import reference_from_scenario
 from iap.scenario.loader import load_scenario
 from iap.scenario.schema import scenario_warnings
 
@@ -35,7 +36,8 @@ def gmpc_terminal_sets(sc, model, source: str, console: Console | None = None) -
     from iap.control.gmpc.plan import PlanLimits, terminal_sets
 
     try:
-        return tuple(terminal_sets(sc, model, PlanLimits.from_scenario(sc, model)))
+        target = reference_from_scenario(sc, model.com_in_mp_m)
+        return tuple(terminal_sets(sc, model, PlanLimits.from_scenario(sc, model), target))
     except IapError as err:  # no producible set: the sub-UAVs cannot hold hover with U's torques
         if console is not None:
             console.print(f"warning: gmpc cannot plan here: {err}", markup=False, soft_wrap=True)
@@ -119,7 +121,9 @@ def check(
             f"gmpc plan set (docs/gmpc.md; joint cones {sc.allocation.cone_margin_deg:g} deg "
             "inside the physical ones, allocation.cone_margin_deg):"
         )
-        for line in plan_report(sc, plan_model, PlanLimits.from_scenario(sc, plan_model)):
+        target = reference_from_scenario(sc, plan_model.com_in_mp_m)
+        plan = PlanLimits.from_scenario(sc, plan_model)
+        for line in plan_report(sc, plan_model, plan, target):
             console.print(f"  {line}")
         console.print("gmpc terminal sets (Propositions 1-2; levels computed and certified here):")
     for ts in sets:

@@ -1,8 +1,10 @@
 """The one small interface every outer controller implements.
 
-An outer controller maps the platform's state and reference to the 6-D wrench
-u0 = (F0, tau0) in the body frame {F1}, inside the admissible set U (eq. 6). The
-simulation loop calls ``compute`` at the controller's own rate (``rate_hz``).
+An outer controller maps the platform's state and the reference in force to the 6-D
+wrench u0 = (F0, tau0) in the body frame {F1}, inside the admissible set U (eq. 6).
+The simulation loop calls ``compute`` at the controller's own rate (``rate_hz``) with
+the run's :class:`~iap.reference.ReferenceSource`: a point controller reads
+``reference.at(t)``, a predictive one also ``reference.preview(t, ahead)``.
 To add a controller: in one module, subclass :class:`OuterController`, give it a
 settings model (its ``[controller.<kind>]`` table) and a :data:`ControllerFactory`,
 export them as a :class:`ControllerEntry`, and add that entry to
@@ -18,6 +20,8 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+from iap.reference import ReferenceSource
 
 if TYPE_CHECKING:
     from pydantic import BaseModel
@@ -40,21 +44,6 @@ class PlatformState:
     v_mps: np.ndarray
     R: np.ndarray
     w_radps: np.ndarray
-
-
-@dataclass(frozen=True)
-class Reference:
-    """Desired configuration of the system's centre of mass, with derivatives.
-
-    A constant target has zero derivatives; time-varying references fill them in.
-    """
-
-    p_m: np.ndarray
-    R: np.ndarray
-    v_mps: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    a_mps2: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    w_radps: np.ndarray = field(default_factory=lambda: np.zeros(3))  # body rate of R
-    dw_radps2: np.ndarray = field(default_factory=lambda: np.zeros(3))  # its derivative
 
 
 @dataclass(frozen=True)
@@ -94,8 +83,9 @@ class OuterController(ABC):
         """
 
     @abstractmethod
-    def compute(self, state: PlatformState, ref: Reference) -> ControlOutput:
-        """Wrench for this outer-loop step; must lie in U."""
+    def compute(self, state: PlatformState, reference: ReferenceSource) -> ControlOutput:
+        """Wrench for this outer-loop step at t = state.t_s, tracking ``reference`` (the
+        run's source, the same object every step); must lie in U."""
 
     def stats(self) -> dict | None:
         """Solver statistics for summary.json (optimising controllers); None otherwise."""
@@ -108,6 +98,7 @@ class ControllerContext:
 
     rate_hz: float  # the outer loop's rate, controller.rate_hz (Hz)
     limits: Limits  # U of eq. (6) and the state constraints of (8)
+    reference: ReferenceSource  # the scenario's target as the loop built it (not rebuilt)
     scenario: Scenario  # the whole scenario: only for gmpc's constructor (to be removed)
 
 

@@ -25,10 +25,10 @@ from iap.control.base import (
     ControlOutput,
     OuterController,
     PlatformState,
-    Reference,
 )
 from iap.model.platform import PlatformModel
 from iap.model.wrench_set import WrenchBounds
+from iap.reference import Reference, ReferenceSource
 from iap.scenario.fields import PositiveFloat, StrictBool, StrictModel
 from iap.so3 import E3
 
@@ -120,7 +120,8 @@ class GeometricController(OuterController):
         self._M_t = model.inertia_total_kgm2
         self._speed_cap = speed_max_mps if gains.saturate_velocity else None
 
-    def compute(self, state: PlatformState, ref: Reference) -> ControlOutput:
+    def compute(self, state: PlatformState, reference: ReferenceSource) -> ControlOutput:
+        ref = reference.at(state.t_s)
         u = terminal_wrench(state, ref, self.model, self.gains, self._speed_cap)
         return ControlOutput(self.bounds.project(u, state.R), u)
 

@@ -36,10 +36,10 @@ from iap.control.base import (
     ControlOutput,
     OuterController,
     PlatformState,
-    Reference,
 )
 from iap.model.platform import PlatformModel
 from iap.model.wrench_set import WrenchBounds
+from iap.reference import Reference, ReferenceSource
 from iap.scenario.fields import PositiveFloat, StrictModel
 from iap.so3 import E3, log_so3
 
@@ -147,7 +147,8 @@ class LqrController(OuterController):
         self._g = model.gravity_mps2
         self._M_t = model.inertia_total_kgm2
 
-    def compute(self, state: PlatformState, ref: Reference) -> ControlOutput:
+    def compute(self, state: PlatformState, reference: ReferenceSource) -> ControlOutput:
+        ref = reference.at(state.t_s)
         du = -self.gain @ error_state(state, ref)
         R, w = state.R, state.w_radps
         R_e_T = R.T @ ref.R  # the reference's rate and its derivative, in the body frame

@@ -33,10 +33,10 @@ from iap.control.base import (
     HoverTrim,
     OuterController,
     PlatformState,
-    Reference,
 )
 from iap.model.platform import PlatformModel
 from iap.model.wrench_set import WrenchBounds
+from iap.reference import ReferenceSource
 from iap.scenario.fields import NonNegFloat, PositiveFloat, StrictModel
 from iap.so3 import E3, vee
 
@@ -119,7 +119,8 @@ class PidController(OuterController):
         if self.gains.attitude_ki_per_s3 > 0.0:
             self.integral_attitude_radps2 = -self._M_t_inv @ np.asarray(trim.torque_body_nm)
 
-    def compute(self, state: PlatformState, ref: Reference) -> ControlOutput:
+    def compute(self, state: PlatformState, reference: ReferenceSource) -> ControlOutput:
+        ref = reference.at(state.t_s)
         g = self.gains
         dt = 0.0 if self._t_prev_s is None else max(0.0, state.t_s - self._t_prev_s)
         self._t_prev_s = state.t_s

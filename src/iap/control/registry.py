@@ -13,13 +13,14 @@ from iap.control import geometric, lqr, pid
 from iap.control.base import ControllerContext, ControllerEntry, OuterController
 from iap.control.gmpc_settings import GmpcConfig
 from iap.errors import ScenarioError
+from iap.reference import ReferenceSource
 
 
 def _make_gmpc(settings, model, bounds, context: ControllerContext) -> OuterController:
     """gmpc reads its settings and the terminal laws' gains from the whole scenario."""
     from iap.control.gmpc.controller import GmpcController  # heavy (CasADi): on demand
 
-    return GmpcController(model, bounds, context.scenario)
+    return GmpcController(model, bounds, context.scenario, context.reference)
 
 
 GMPC = ControllerEntry(
@@ -45,8 +46,11 @@ def controller_entry(kind: str) -> ControllerEntry:
     return _BY_KIND[kind]
 
 
-def make_controller(kind: str, scenario, model, bounds) -> OuterController:
-    """Build the outer controller ``kind`` from its ``[controller.<kind>]`` table."""
+def make_controller(
+    kind: str, scenario, model, bounds, reference: ReferenceSource
+) -> OuterController:
+    """Build the outer controller ``kind`` from its ``[controller.<kind>]`` table;
+    ``reference``: the scenario's target as the loop built it."""
     entry = controller_entry(kind)
-    context = ControllerContext(scenario.controller.rate_hz, scenario.limits, scenario)
+    context = ControllerContext(scenario.controller.rate_hz, scenario.limits, reference, scenario)
     return entry.factory(getattr(scenario.controller, kind), model, bounds, context)

@@ -26,9 +26,9 @@ import math
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from iap.control.base import Reference
 from iap.model.active_set import reduced_model
 from iap.model.capability import solve_max_alpha
+from iap.reference import Reference
 from iap.so3 import exp_so3, log_so3
 
 # Exclusion needs the remaining sub-UAVs to hold hover with margin: produce this many
@@ -184,21 +184,28 @@ class Reconfiguration:
         self._rebuild(fixed)
         return True
 
-    def reference(self, t_s: float, ref: Reference, p_com_m, v_com_mps, R0) -> Reference:
-        """The loop's reference: ``ref``, or once a controlled descent is commanded a
-        level descent at ``descent_speed_mps`` (NED +z) from where the platform was,
-        keeping its yaw. Over the first DESCENT_BLEND_S the reference velocity goes
-        linearly from the platform's to the descent's and the attitude from the
-        platform's to level (geodesic), so the commands do not jump."""
+    def platform_at(self, p_com_m, v_com_mps, R0) -> None:
+        """Where the platform is at this outer step (COM position m and velocity m/s,
+        world NED; attitude world from body): a controlled descent commanded since the
+        last step starts from here, keeping its yaw."""
         d = self.descent
-        if d is None:
-            return ref
-        if "p0" not in d:
+        if d is not None and "p0" not in d:
             yaw = math.atan2(R0[1, 0], R0[0, 0])
             d["p0"] = np.array(p_com_m, dtype=float)
             d["v0"] = np.array(v_com_mps, dtype=float)
             d["R0"] = np.array(R0, dtype=float)
             d["rot"] = log_so3(R0.T @ Rotation.from_euler("z", yaw).as_matrix())
+
+    def reference(self, t_s: float, ref: Reference) -> Reference:
+        """The loop's reference (an :class:`iap.reference.TargetOverride`): ``ref``, or
+        once a controlled descent is commanded a level descent at ``descent_speed_mps``
+        (NED +z) from where the platform was (:meth:`platform_at`), keeping its yaw.
+        Over the first DESCENT_BLEND_S the reference velocity goes linearly from the
+        platform's to the descent's and the attitude from the platform's to level
+        (geodesic), so the commands do not jump."""
+        d = self.descent
+        if d is None:
+            return ref
         T = DESCENT_BLEND_S
         tau = max(0.0, t_s - d["t_s"])
         v_d = np.array([0.0, 0.0, self.descent_speed_mps])

@@ -38,7 +38,6 @@ from pathlib import Path
 
 import numpy as np
 
-from iap.control.base import Reference
 from iap.px4.frames import (
     euler_321_from_matrix,
     heading_matrix,
@@ -49,6 +48,7 @@ from iap.px4.frames import (
 )
 from iap.px4.mavlink import Px4Error, Signing, bound_port, drain, mavlink2, open_link
 from iap.px4.vehicle_protocol import VehicleProtocol
+from iap.reference import Reference
 from iap.so3 import tilt_rad
 
 INT16_INVALID = 32767  # MANUAL_CONTROL: "INT16_MAX indicates that this axis is invalid"
@@ -169,8 +169,10 @@ class StickMap:
 
 
 class GcsTargetSource:
-    """A :class:`iap.sim.target_override.TargetOverride` fed by a MAVLink GCS (the
-    ``target`` of :meth:`iap.sim.loop.Simulation.run`)."""
+    """A :class:`iap.reference.TargetOverride` fed by a MAVLink GCS (the ``target`` of
+    :meth:`iap.sim.loop.Simulation.run`, which wraps the scenario's reference with it:
+    :class:`iap.reference.Overridden`, whose preview extrapolates this target with its
+    velocity)."""
 
     def __init__(
         self,
@@ -233,7 +235,7 @@ class GcsTargetSource:
         """True once a ground-station target has replaced the scenario's."""
         return self.p_mp_m is not None
 
-    # ---- the TargetOverride the simulation loop calls -------------------------------------
+    # ---- the TargetOverride the simulation loop calls (once per outer step) ----------------
     def reference(self, t_s: float, ref: Reference) -> Reference:
         """The reference for this outer step: the GCS target once one came, else ``ref``."""
         now = time.monotonic()

@@ -167,7 +167,7 @@ def _report(sim, result, bridge, gcs, maps, signing, realtime, speed, wall_s) ->
         if gcs is not None and gcs.active:
             p_d, R_d, source = gcs.p_mp_m, gcs.R_target, "gcs"
         else:
-            ref = sim.reference(float(tr["t_s"][-1]))
+            ref = sim.reference.at(float(tr["t_s"][-1]))
             p_d, R_d, source = ref.p_m - ref.R @ sim.model.com_in_mp_m, ref.R, "scenario"
         final = {
             "target_source": source,

@@ -750,9 +750,9 @@ class Scenario(_Strict):
                 f"{list(rv)} (tilt {tilt_deg:.2f} deg)",
             )
         if self.target.trajectory is not None:
-            from iap.sim.reference import ReferenceTrajectory
+            from iap.reference import reference_from_scenario
 
-            traj = ReferenceTrajectory(self, np.zeros(3))
+            traj = reference_from_scenario(self, np.zeros(3))
             times = np.linspace(0.0, self.duration_s, 500)
             worst = max(math.degrees(tilt_rad(traj.pose(t)[1])) for t in times)
             if worst > self.limits.tilt_max_deg:

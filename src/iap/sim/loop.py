@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from iap.allocation import make_allocator
-from iap.control.base import HoverTrim, PlatformState, Reference
+from iap.control.base import HoverTrim, PlatformState
 from iap.control.registry import make_controller
 from iap.control.sub_uav_attitude import SubUavAttitudeController
 from iap.dynamics.disturbance import DisturbanceModel
@@ -44,12 +44,17 @@ from iap.faults.reconfigure import Reconfiguration
 from iap.model.active_set import planning_model
 from iap.model.platform import PlatformModel
 from iap.model.wrench_set import WrenchBounds
+from iap.reference import (
+    Overridden,
+    Reference,
+    ReferenceSource,
+    TargetOverride,
+    reference_from_scenario,
+)
 from iap.scenario.schema import Scenario
 from iap.sim.columns import StepFacts, row
 from iap.sim.fault_summary import motor_faults_summary
 from iap.sim.link import SetpointLink, link_from_scenario
-from iap.sim.reference import ReferenceTrajectory
-from iap.sim.target_override import TargetOverride
 from iap.sim.trajectory_log import TrajectoryLog
 from iap.so3 import E3, matrix_from_rotvec, quat_wxyz_from_matrix
 
@@ -92,7 +97,7 @@ class _Run:
     log: TrajectoryLog
     counters: RunCounters
     link: SetpointLink
-    target: TargetOverride | None
+    reference: ReferenceSource  # in force: the scenario's, a ground station's, a descent's
     progress: Callable[[float], None] | None
     n_steps: int  # physics steps in duration_s
     sub_torque: np.ndarray  # (n, 3) the sub-UAVs' attitude torques, held over an inner period
@@ -128,13 +133,18 @@ class Simulation:
             sc.simulation.joint_limit_stiffness_nm_per_rad,
             sc.simulation.joint_limit_damping_nms_per_rad,
         )
+        # the scenario's target of the system's COM (the MP-centre target moved by R_d w_c),
+        # built once: the controller plans with this object, the runs wrap it
+        self.reference: ReferenceSource = reference_from_scenario(sc, self.model.com_in_mp_m)
         csc, c_model, c_bounds = sc, planning_model(sc, self.model), self.bounds
         if controller_scenario is not None:
             csc, c_model = controller_scenario, planning_model(controller_scenario)
             c_bounds = WrenchBounds.from_limits(
                 csc.limits, c_model.mass_total_kg, c_model.gravity_mps2
             )
-        self.controller = make_controller(csc.controller.kind, csc, c_model, c_bounds)
+        self.controller = make_controller(
+            csc.controller.kind, csc, c_model, c_bounds, self.reference
+        )
         self.allocator = make_allocator(csc.allocation, c_model)
         self.attitude = SubUavAttitudeController(
             c_model.sub_inertia_kgm2,
@@ -178,12 +188,6 @@ class Simulation:
         self.link: SetpointLink = link_from_scenario(
             sc, c_model, self.chunk * self.dt, self.allocator, self.reconfiguration
         )
-        self.target = ReferenceTrajectory(sc, self.model.com_in_mp_m)
-
-    def reference(self, t_s: float) -> Reference:
-        """Target of the system's COM at t_s: the MP-centre target moved by R_d w_c,
-        with derivatives when the target is a trajectory."""
-        return self.target.at(t_s)
 
     def _mp_target(self, ref: Reference) -> tuple[np.ndarray, np.ndarray]:
         """(position, quaternion wxyz) of the MP centre that the reference ``ref`` means."""
@@ -243,7 +247,8 @@ class Simulation:
         ``link``: what carries the setpoints to the sub-UAVs (default :attr:`link`, the
         scenario's; ``iap px4-bridge`` passes it wrapped in a
         :class:`~iap.sim.link.MirroredLink`); ``target``: may replace the reference at
-        every outer step (a ground station, :class:`iap.px4.gcs.GcsTargetSource`).
+        every outer step (a ground station, :class:`iap.px4.gcs.GcsTargetSource`; see
+        :meth:`reference_in_force`).
         """
         r = self._start(csv_path, progress, self.link if link is None else link, target)
         wall0 = time.perf_counter()
@@ -275,7 +280,7 @@ class Simulation:
             log=TrajectoryLog(self.model.n, csv_path),
             counters=RunCounters(),
             link=link,
-            target=target,
+            reference=self.reference_in_force(target),
             progress=progress,
             n_steps=int(round(sc.duration_s / self.dt)),
             sub_torque=np.zeros((self.model.n, 3)),
@@ -304,7 +309,9 @@ class Simulation:
         if not (np.all(np.isfinite(state.x)) and np.all(np.isfinite(state.R))):
             r.counters.diverged_reason = f"non-finite state at t = {t:.3f} s"
             return False
-        ref = self._reference_in_force(t, state, r.target)
+        # a controlled descent starts from where the platform is at its first step
+        self.reconfiguration.platform_at(state.x[0:3], state.x[3:6], state.R[0])
+        ref = r.reference.at(t)
         target_mp = self._mp_target(ref)
         reason = self._divergence(t, p_mp, v_mp, target_mp[0])
         if reason is not None:
@@ -313,7 +320,7 @@ class Simulation:
         ps = PlatformState(
             t, state.x[0:3].copy(), state.x[3:6].copy(), state.R[0].copy(), state.x[6:9].copy()
         )
-        out = self.controller.compute(ps, ref)
+        out = self.controller.compute(ps, r.reference)
         alloc = self.allocator.allocate(out.u0_body, state.R[0])
         r.link.command(t, alloc.thrust_n, alloc.attitude_cmd)
         _count_allocation(r.counters, alloc)
@@ -335,13 +342,12 @@ class Simulation:
             r.progress(t)
         return True
 
-    def _reference_in_force(self, t: float, state, target: TargetOverride | None) -> Reference:
-        """The scenario's reference at t, replaced by ``target`` (a ground station) and
-        then by a controlled descent (motor or bus failure) when one is commanded."""
-        ref = self.reference(t)
-        if target is not None:
-            ref = target.reference(t, ref)
-        return self.reconfiguration.reference(t, ref, state.x[0:3], state.x[3:6], state.R[0])
+    def reference_in_force(self, target: TargetOverride | None = None) -> ReferenceSource:
+        """A run's reference: the scenario's (:attr:`reference`), replaced by ``target``
+        (a ground station) and then by a controlled descent (motor or bus failure) once
+        one is commanded (:class:`iap.faults.reconfigure.Reconfiguration`)."""
+        source = self.reference if target is None else Overridden(self.reference, target)
+        return Overridden(source, self.reconfiguration)
 
     def _divergence(self, t: float, p_mp, v_mp, p_target) -> str | None:
         """Why the run has diverged at t (MP position error or speed beyond the scenario's

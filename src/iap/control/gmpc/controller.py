@@ -1,8 +1,9 @@
 """The `gmpc` outer controller: the geometric MPC (8) solved in real time.
 
 Each outer step:
-1. the horizon's reference is sampled from the scenario's trajectory at
-   t + i dt (a ground station's override is held constant over the horizon);
+1. the horizon's reference is the run's source previewed at t + i dt
+   (:meth:`iap.reference.ReferenceSource.preview`: the scenario's trajectory, or a
+   ground station's or a descent's target extrapolated with its own rates);
 2. the warm start is the previous solution shifted by the time that passed (linear
    interpolation between nodes: the control period need not be a multiple of dt);
 3. the rotational OCP is solved, then the translational one (with the planned
@@ -32,7 +33,6 @@ from iap.control.base import (
     HoverTrim,
     OuterController,
     PlatformState,
-    Reference,
 )
 from iap.control.disturbance_observer import WrenchEstimator
 from iap.control.geometric import terminal_wrench
@@ -54,8 +54,8 @@ from iap.control.gmpc.problem import (
 from iap.control.solver_stats import solve_time_stats
 from iap.model.platform import PlatformModel
 from iap.model.wrench_set import WrenchBounds
-from iap.sim.reference import ReferenceTrajectory
-from iap.so3 import E3, exp_so3
+from iap.reference import Reference, ReferenceSource
+from iap.so3 import E3
 
 SLACK_TOL = 1e-6  # a terminal slack below this counts as "held exactly"
 FALLBACK_NONE, FALLBACK_SHIFTED, FALLBACK_TERMINAL_LAW = 0, 1, 2
@@ -77,11 +77,19 @@ class GmpcController(OuterController):
     kind = "gmpc"
 
     def __init__(
-        self, model: PlatformModel, bounds: WrenchBounds, scenario, backend: str = "acados"
+        self,
+        model: PlatformModel,
+        bounds: WrenchBounds,
+        scenario,
+        target: ReferenceSource,
+        backend: str = "acados",
     ):
-        """``backend``: "acados" (real time) or "ipopt" (the same problem solved to
-        convergence at every step: the reference for benchmarks and tests)."""
+        """``target``: the scenario's target as the loop built it (the terminal sets are
+        made for it; each step's reference comes with ``compute``). ``backend``:
+        "acados" (real time) or "ipopt" (the same problem solved to convergence at
+        every step: the reference for benchmarks and tests)."""
         self.model, self.bounds, self.scenario = model, bounds, scenario
+        self.target = target
         cfg = self.cfg = scenario.controller.gmpc
         self.gains = scenario.controller.geometric
         lim = scenario.limits
@@ -91,7 +99,6 @@ class GmpcController(OuterController):
         self.m = model.mass_total_kg
         self.g = model.gravity_mps2
         self.M = model.inertia_total_kgm2
-        self.reference = ReferenceTrajectory(scenario, model.com_in_mp_m)
         self.frame = lim.force_frame
         self.plan = PlanLimits.from_scenario(scenario, model)
         self.lag = identify_actuator_lag(scenario, model)
@@ -110,7 +117,7 @@ class GmpcController(OuterController):
             len(self.plan.obstacles), self.frame, self.n_w, lag=self.with_lag
         )
         self._rows = self._row_layout()
-        self._terminal_sets(scenario)
+        self._use_terminal_sets(*terminal_sets(scenario, model, self.plan, target))
         t0 = time.perf_counter()
         solver_cls = FailoverChannelSolver if backend == "acados" else IpoptChannelSolver
         self.backend = backend
@@ -170,9 +177,6 @@ class GmpcController(OuterController):
         T_a = self.estimator.T_a
         worst = float(np.max(normals @ T_a / bounds))
         return T_a / worst if worst > 1.0 else T_a
-
-    def _terminal_sets(self, scenario) -> None:
-        self._use_terminal_sets(*terminal_sets(scenario, self.model, self.plan))
 
     def _use_terminal_sets(self, terminal_r, terminal_t) -> None:
         self.terminal_r, self.terminal_t = terminal_r, terminal_t
@@ -369,6 +373,7 @@ class GmpcController(OuterController):
             if not cached:
                 self._reconfig_cache[key] = reconfigured_plan(
                     self.scenario,
+                    self.target,
                     self.model,
                     plan0,
                     self.n_w,
@@ -400,6 +405,7 @@ class GmpcController(OuterController):
         self._reconfig_cache.update(
             precompute(
                 self.scenario,
+                self.target,
                 self.model,
                 plan0,
                 self.n_w,
@@ -427,31 +433,6 @@ class GmpcController(OuterController):
         self.estimator.reset(trim)
         self._F_prev = self.estimator.F_a.copy()
 
-    def _horizon_refs(self, t: float, ref: Reference) -> list[Reference]:
-        own = self.reference.at(t)
-        overridden = not (
-            np.allclose(own.p_m, ref.p_m, atol=1e-9) and np.allclose(own.R, ref.R, atol=1e-9)
-        )
-        if self.reference.is_constant and not overridden:
-            return [ref] * (self.N + 1)
-        if overridden:  # e.g. a ground station's target: extrapolate it with its rates
-            return [self._extrapolate(ref, i * self.dt) for i in range(self.N + 1)]
-        return [self.reference.at(t + i * self.dt) for i in range(self.N + 1)]
-
-    @staticmethod
-    def _extrapolate(ref: Reference, tau_s: float) -> Reference:
-        """ref moved on by tau_s at its own velocity, acceleration and body rate."""
-        if tau_s == 0.0 or not (np.any(ref.v_mps) or np.any(ref.a_mps2) or np.any(ref.w_radps)):
-            return ref
-        return Reference(
-            p_m=ref.p_m + ref.v_mps * tau_s + 0.5 * ref.a_mps2 * tau_s**2,
-            R=ref.R @ exp_so3(ref.w_radps * tau_s),
-            v_mps=ref.v_mps + ref.a_mps2 * tau_s,
-            a_mps2=ref.a_mps2,
-            w_radps=ref.w_radps,
-            dw_radps2=ref.dw_radps2,
-        )
-
     def _trans_params(self, r: Reference, R_body: np.ndarray | None = None) -> np.ndarray:
         extra = {} if R_body is None else {"R_body": R_body}
         if self.with_lag:
@@ -461,12 +442,13 @@ class GmpcController(OuterController):
         )
 
     def _reference_unchanged(self, refs: list[Reference]) -> bool:
-        """True when the horizon's reference is the one already in the solvers."""
+        """True when the horizon's reference is the one already in the solvers: one
+        reference held over the horizon, equal to the last step's."""
         r0 = refs[0]
         key = tuple(
             np.asarray(a).tobytes() for a in (r0.p_m, r0.R, r0.v_mps, r0.a_mps2, r0.w_radps)
         )
-        same = self.reference.is_constant and key == self._last_ref_key
+        same = all(r is r0 for r in refs) and key == self._last_ref_key
         self._last_ref_key = key
         return same
 
@@ -495,12 +477,13 @@ class GmpcController(OuterController):
             state, ref, self.model, self.gains, self.plan.speed_mps, (est.d_F, est.d_T)
         )
 
-    def compute(self, state: PlatformState, ref: Reference) -> ControlOutput:
+    def compute(self, state: PlatformState, reference: ReferenceSource) -> ControlOutput:
         """One outer step: steps 1-4 of the module's docstring."""
         t = state.t_s
         self.estimator.update(state)
         x_rot, x_trans = self._measured_states(state)
-        refs = self._horizon_refs(t, ref)
+        ref = reference.at(t)
+        refs = reference.preview(t, [i * self.dt for i in range(self.N + 1)])
         first = self._prev is None
         guess = self._initial_guess(x_rot, x_trans) if first else self._shifted_guess(t)
         t0 = time.perf_counter()

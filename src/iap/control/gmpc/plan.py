@@ -45,7 +45,7 @@ from iap.model.producible_set import (
     fibonacci_sphere,
     force_box_bound_n,
 )
-from iap.sim.reference import ReferenceTrajectory
+from iap.reference import ReferenceSource
 from iap.so3 import tilt_rad
 
 TERMINAL_TORQUE_FACETS = 20  # circumscribed polytope of the terminal law's torque ball
@@ -173,16 +173,18 @@ def producible_force_scale(
     return scale
 
 
-def terminal_sets(scenario, model, plan: PlanLimits) -> tuple[TerminalSet, TerminalSet]:
-    """(Omega_r, Omega_t) for the scenario, inside the plan's polytopes (Props. 1-2).
+def terminal_sets(
+    scenario, model, plan: PlanLimits, target: ReferenceSource
+) -> tuple[TerminalSet, TerminalSet]:
+    """(Omega_r, Omega_t) for the scenario, inside the plan's polytopes (Props. 1-2),
+    for the references ``target`` gives over the run (:func:`reference_samples`).
 
     The rotational set comes first: on it the attitude is within acos(1 - eps_r) of
     the reference and the torque small, and the translational set's force bounds are
     the share of U's that is producible there (:func:`terminal_force_scale`).
     """
     cfg, lim, g = scenario.controller.gmpc, scenario.limits, scenario.controller.geometric
-    reference = ReferenceTrajectory(scenario, model.com_in_mp_m)
-    refs = reference.samples(scenario.duration_s)
+    refs = reference_samples(target, scenario.duration_s)
     acc = np.array([r.a_mps2 for r in refs])
     v_in, fh_in, tau_in = plan.inscribed()
     step = max(1, len(refs) // 20)
@@ -222,6 +224,14 @@ def terminal_sets(scenario, model, plan: PlanLimits) -> tuple[TerminalSet, Termi
     return rot, trans
 
 
+def reference_samples(target: ReferenceSource, duration_s: float, n: int = 400) -> list:
+    """References at n instants over [0, duration_s] (s), one for a constant target
+    (what the terminal sets must hold for)."""
+    if target.is_constant:
+        return [target.at(0.0)]
+    return target.preview(0.0, np.linspace(0.0, duration_s, n))
+
+
 def terminal_force_scale(scenario, model, plan: PlanLimits, ref_attitudes, rot) -> float:
     """The share of U's force bounds the translational terminal set may use.
 
@@ -258,9 +268,9 @@ def terminal_force_scale(scenario, model, plan: PlanLimits, ref_attitudes, rot) 
     )
 
 
-def plan_report(scenario, model, plan: PlanLimits) -> list[str]:
-    """What `iap check` says about the plan set: how much of U is producible, what the
-    MPC plans with, and the identified lag."""
+def plan_report(scenario, model, plan: PlanLimits, target: ReferenceSource) -> list[str]:
+    """What `iap check` says about the plan set: how much of U is producible (also at
+    ``target``'s attitude at t = 0), what the MPC plans with, and the identified lag."""
     from iap.control.actuator_lag import identify_actuator_lag
 
     lim = scenario.limits
@@ -271,7 +281,7 @@ def plan_report(scenario, model, plan: PlanLimits) -> list[str]:
         mg = model.hover_thrust_total_n
         tilt = math.radians(lim.tilt_max_deg) if lim.force_frame == "world" else 0.0
         every = producible_force_scale(W, mg, plan.force_h_n, plan.force_z_n, [np.eye(3)], tilt)
-        R_d = ReferenceTrajectory(scenario, model.com_in_mp_m).at(0.0).R
+        R_d = target.at(0.0).R
         at_target = producible_force_scale(
             W, mg, plan.force_h_n, plan.force_z_n, [R_d if tilt else np.eye(3)], 0.0
         )

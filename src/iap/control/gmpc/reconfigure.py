@@ -87,6 +87,7 @@ def cache_key(excluded, fixed_thrust_n, cone_margin_rad: float = 0.0) -> tuple:
 
 def reconfigured_plan(
     scenario,
+    target,
     model,
     plan: PlanLimits,
     n_force_rows: int,
@@ -96,7 +97,8 @@ def reconfigured_plan(
 ) -> Reconfigured:
     """The plan for the sub-UAVs not in ``excluded`` (see the module doc), kept
     ``cone_margin_rad`` inside their joint cones. ``n_force_rows``: the compiled
-    solver's producible rows (0: no W_in)."""
+    solver's producible rows (0: no W_in); ``target``: the scenario's reference source
+    (the terminal sets are made for it)."""
     t0 = time.perf_counter()
     excluded_t, fixed_t, _ = cache_key(excluded, fixed_thrust_n)
     rest = reduced_model(model, excluded_t, dict(fixed_t), cone_margin_rad)
@@ -120,7 +122,7 @@ def reconfigured_plan(
         W = compute_producible_set(rest, tn, tb, box, cfg.producible_force_facets)
         producible = _padded(W, n_force_rows)
     new_plan = dataclasses.replace(plan, torque_nm=torque_nm, producible=producible)
-    rot, trans = terminal_sets(scenario, rest, new_plan)
+    rot, trans = terminal_sets(scenario, rest, new_plan, target)
     return Reconfigured(
         excluded_t,
         fixed_t,
@@ -146,6 +148,7 @@ def _padded(W: ProducibleSet, rows: int) -> ProducibleSet:
 
 def precompute(
     scenario,
+    target,
     model,
     plan: PlanLimits,
     n_force_rows: int,
@@ -161,7 +164,9 @@ def precompute(
         if not can_exclude(i) or cache_key([i], None, cone_margin_rad) in skip:
             continue
         try:
-            rc = reconfigured_plan(scenario, model, plan, n_force_rows, [i], None, cone_margin_rad)
+            rc = reconfigured_plan(
+                scenario, target, model, plan, n_force_rows, [i], None, cone_margin_rad
+            )
         except IapError:
             continue
         out[cache_key(rc.excluded, dict(rc.fixed_thrust_n), cone_margin_rad)] = rc
