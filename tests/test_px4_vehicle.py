@@ -17,7 +17,6 @@ import numpy as np
 import pytest
 
 import iap
-from iap.control.base import Reference
 from iap.px4.bridge import LinkSpec
 from iap.px4.endpoint import Px4LikeEndpoint
 from iap.px4.gcs import GcsTargetSource, StickMap
@@ -25,6 +24,7 @@ from iap.px4.gcs_send import GcsSender
 from iap.px4.mavlink import Signing, mavlink2, mavutil, open_link
 from iap.px4.run import run_bridge
 from iap.px4.vehicle_protocol import PX4_MAIN_MODE_OFFBOARD, px4_custom_mode
+from iap.reference import Reference
 from iap.scenario.loader import load_scenario, with_overrides
 
 TIMEOUT_S = 5.0  # loopback delivers in microseconds; this only bounds a failure
