@@ -25,14 +25,21 @@ a first-order model only approximates: the fit residual is reported.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from iap.allocation import make_allocator
+from iap.control.base import controller_section
 from iap.control.sub_uav_attitude import SubUavAttitudeController
 from iap.dynamics.full_plant import FullPlant, PlantInputs
 from iap.model.platform import PlatformModel
+from iap.model.types import FloatArray
+
+if TYPE_CHECKING:
+    from iap.scenario.schema import Scenario
 
 STEP_FORCE_N = 2.0  # size of the identification steps (small: the linear regime)
 STEP_TORQUE_NM = 0.3
@@ -43,8 +50,8 @@ IDENT_DURATION_S = 0.4
 class ActuatorLag:
     """Identified first-order time constants (s) and how well they fit."""
 
-    force_s: np.ndarray  # (3,) tau_F per world axis (x = y)
-    torque_s: np.ndarray  # (3,) tau_T per body axis (roll = pitch)
+    force_s: FloatArray  # (3,) tau_F per world axis (x = y)
+    torque_s: FloatArray  # (3,) tau_T per body axis (roll = pitch)
     fit_rms: float  # RMS of the normalised step-response residuals (0 = exact first order)
 
     def describe(self) -> str:
@@ -56,7 +63,7 @@ class ActuatorLag:
             f"{self.fit_rms:.3f})"
         )
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, Any]:
         return {
             "force_time_constants_s": self.force_s.tolist(),
             "torque_time_constants_s": self.torque_s.tolist(),
@@ -70,13 +77,15 @@ _CACHE: dict[str, ActuatorLag] = {}
 _CACHE_SIZE = 32
 
 
-def identify_actuator_lag(scenario, model: PlatformModel) -> ActuatorLag:
+def identify_actuator_lag(scenario: Scenario, model: PlatformModel) -> ActuatorLag:
     """Fit the time constants to the simulated responses to wrench steps from hover.
 
     Cached per process on the scenario fields it reads (a campaign's worker flies the
     same platform many times; `iap check` and the controller ask for the same one).
     """
-    key = f"{scenario.model_dump_json(include=_IDENT_FIELDS)}|{scenario.controller.rate_hz}"
+    key = (
+        f"{scenario.model_dump_json(include=_IDENT_FIELDS)}|{controller_section(scenario).rate_hz}"
+    )
     if key not in _CACHE:
         if len(_CACHE) >= _CACHE_SIZE:
             _CACHE.pop(next(iter(_CACHE)))
@@ -84,7 +93,7 @@ def identify_actuator_lag(scenario, model: PlatformModel) -> ActuatorLag:
     return _CACHE[key]
 
 
-def _identify(scenario, model: PlatformModel) -> ActuatorLag:
+def _identify(scenario: Scenario, model: PlatformModel) -> ActuatorLag:
     responses = [_step_response(scenario, model, axis) for axis in range(6)]
     taus, residuals = np.zeros(6), []
     for group in ((0, 1), (2,), (3, 4), (5,)):  # horizontal, vertical, roll/pitch, yaw
@@ -94,7 +103,9 @@ def _identify(scenario, model: PlatformModel) -> ActuatorLag:
     return ActuatorLag(taus[:3], taus[3:], float(np.sqrt(np.mean(np.square(residuals)))))
 
 
-def _step_response(scenario, model: PlatformModel, axis: int):
+def _step_response(
+    scenario: Scenario, model: PlatformModel, axis: int
+) -> tuple[FloatArray, FloatArray]:
     """(t, normalised applied response) of a step on wrench ``axis`` (world F, body tau)."""
     sc = scenario
     dt = sc.simulation.physics_step_s
@@ -110,7 +121,7 @@ def _step_response(scenario, model: PlatformModel, axis: int):
         sc.sub_uav_control.natural_frequency_radps,
         sc.sub_uav_control.damping_ratio,
     )
-    outer = max(1, round(1.0 / (sc.controller.rate_hz * dt)))
+    outer = max(1, round(1.0 / (controller_section(sc).rate_hz * dt)))
     inner = max(1, round(1.0 / (sc.sub_uav_control.rate_hz * dt)))
     chunk = math.gcd(outer, inner)
     hover = np.array([0.0, 0.0, -model.hover_thrust_total_n, 0.0, 0.0, 0.0])
@@ -147,7 +158,7 @@ def _step_response(scenario, model: PlatformModel, axis: int):
     return np.array(ts), np.array(ys)
 
 
-def _fit_first_order(responses) -> tuple[float, float]:
+def _fit_first_order(responses: Sequence[tuple[FloatArray, FloatArray]]) -> tuple[float, float]:
     """tau minimising sum (y - (1 - exp(-t / tau)))^2 over the responses, and the RMS."""
     grid = np.geomspace(1e-3, 1.0, 400)
     best = (math.inf, 0.0)

@@ -17,10 +17,11 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Generic, Protocol, TypeVar, cast
 
 import numpy as np
 
+from iap.model.types import FloatArray
 from iap.reference import ReferenceSource
 
 if TYPE_CHECKING:
@@ -40,17 +41,17 @@ class PlatformState:
     """
 
     t_s: float
-    p_m: np.ndarray
-    v_mps: np.ndarray
-    R: np.ndarray
-    w_radps: np.ndarray
+    p_m: FloatArray
+    v_mps: FloatArray
+    R: FloatArray
+    w_radps: FloatArray
 
 
 @dataclass(frozen=True)
 class ControlOutput:
-    u0_body: np.ndarray  # (6,) (F0 in N, tau0 in N m), body frame {F1}, inside U
-    u0_unclipped_body: np.ndarray  # (6,) what the law asked for before projection into U
-    info: dict = field(default_factory=dict)
+    u0_body: FloatArray  # (6,) (F0 in N, tau0 in N m), body frame {F1}, inside U
+    u0_unclipped_body: FloatArray  # (6,) what the law asked for before projection into U
+    info: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -59,15 +60,15 @@ class HoverTrim:
     pose before t = 0 (``[initial] settled``): what a controller that had been flying
     knows at the start. Its estimators and integrators start converged to it."""
 
-    force_world_n: np.ndarray  # (3,) F = R0 F0, world NED
-    torque_body_nm: np.ndarray  # (3,) tau0, body
+    force_world_n: FloatArray  # (3,) F = R0 F0, world NED
+    torque_body_nm: FloatArray  # (3,) tau0, body
 
     @classmethod
     def nominal(cls, mass_kg: float, gravity_mps2: float) -> HoverTrim:
         """The model's hover: F = -m g e3, no torque (what a cold start assumes)."""
         return cls(np.array([0.0, 0.0, -mass_kg * gravity_mps2]), np.zeros(3))
 
-    def as_input(self) -> np.ndarray:
+    def as_input(self) -> FloatArray:
         """(F world, tau body) as one (6,) vector."""
         return np.concatenate([self.force_world_n, self.torque_body_nm])
 
@@ -87,9 +88,25 @@ class OuterController(ABC):
         """Wrench for this outer-loop step at t = state.t_s, tracking ``reference`` (the
         run's source, the same object every step); must lie in U."""
 
-    def stats(self) -> dict | None:
+    def stats(self) -> dict[str, Any] | None:
         """Solver statistics for summary.json (optimising controllers); None otherwise."""
         return None
+
+
+class ControllerSection(Protocol):
+    """The scenario's ``[controller]`` section as code reads it: iap.scenario.schema builds
+    its model at import time from the registry, so the type checker cannot see its fields."""
+
+    @property
+    def kind(self) -> str: ...
+
+    @property
+    def rate_hz(self) -> float: ...
+
+
+def controller_section(scenario: Scenario) -> ControllerSection:
+    """``scenario.controller``, as :class:`ControllerSection` for the type checker."""
+    return cast(ControllerSection, scenario.controller)
 
 
 @dataclass(frozen=True)
@@ -102,14 +119,17 @@ class ControllerContext:
     scenario: Scenario  # the whole scenario: only for gmpc's constructor (to be removed)
 
 
+#: The settings model of one controller kind (its ``[controller.<kind>]`` table).
+SettingsT = TypeVar("SettingsT", bound="BaseModel")
+
 #: factory(settings, model, bounds, context) -> the controller, for every kind.
 ControllerFactory = Callable[
-    ["BaseModel", "PlatformModel", "WrenchBounds", ControllerContext], OuterController
+    [SettingsT, "PlatformModel", "WrenchBounds", ControllerContext], OuterController
 ]
 
 
 @dataclass(frozen=True)
-class ControllerEntry:
+class ControllerEntry(Generic[SettingsT]):
     """One outer controller as the registry knows it.
 
     ``settings``: the pydantic model of its ``[controller.<kind>]`` table (defaults are
@@ -121,8 +141,8 @@ class ControllerEntry:
     """
 
     kind: str
-    settings: type[BaseModel]
-    factory: ControllerFactory
+    settings: type[SettingsT]
+    factory: ControllerFactory[SettingsT]
     description: str
     knows_speed_bound: bool = False
-    explain: Callable[[Any], str | None] | None = None
+    explain: Callable[[SettingsT], str | None] | None = None

@@ -25,9 +25,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import numpy.typing as npt
 
 from iap.control.actuator_lag import ActuatorLag
 from iap.control.base import HoverTrim, PlatformState
+from iap.model.types import FloatArray
 from iap.so3 import E3
 
 
@@ -35,7 +37,7 @@ class WrenchEstimator:
     def __init__(
         self,
         mass_kg: float,
-        inertia_kgm2: np.ndarray,
+        inertia_kgm2: npt.ArrayLike,
         gravity_mps2: float,
         lag: ActuatorLag,
         observer_time_constant_s: float | None,
@@ -67,7 +69,7 @@ class WrenchEstimator:
         self.F_c, self.T_c = self.F_a.copy(), self.T_a.copy()
         self._last: PlatformState | None = None
 
-    def commanded(self, F_world: np.ndarray, tau_body: np.ndarray) -> None:
+    def commanded(self, F_world: npt.ArrayLike, tau_body: npt.ArrayLike) -> None:
         """The wrench just sent (world force, body torque), held until the next update."""
         self.F_c, self.T_c = np.array(F_world, dtype=float), np.array(tau_body, dtype=float)
 
@@ -92,7 +94,9 @@ class WrenchEstimator:
         self.d_T = self.d_T + gain * self.M @ (state.w_radps - w_pred) / T
 
 
-def _lag_step(x: np.ndarray, u: np.ndarray, tau: np.ndarray, T: float):
+def _lag_step(
+    x: FloatArray, u: FloatArray, tau: FloatArray, T: float
+) -> tuple[FloatArray, FloatArray]:
     """(mean over T, value after T) of x' = (u - x) / tau per axis, u held."""
     with np.errstate(divide="ignore", invalid="ignore"):
         e = np.where(tau > 0, np.exp(-T / np.where(tau > 0, tau, 1.0)), 0.0)

@@ -17,6 +17,7 @@ from __future__ import annotations
 from typing import Annotated
 
 import numpy as np
+import numpy.typing as npt
 from pydantic import Field
 
 from iap.control.base import (
@@ -28,6 +29,7 @@ from iap.control.base import (
 )
 from iap.fields import PositiveFloat, StrictBool, StrictModel
 from iap.model.platform import PlatformModel
+from iap.model.types import FloatArray
 from iap.model.wrench_set import WrenchBounds
 from iap.reference import Reference, ReferenceSource
 from iap.so3 import E3
@@ -51,15 +53,15 @@ class GeometricGains(StrictModel):
 
 
 def attitude_terminal_law(
-    R: np.ndarray,
-    w: np.ndarray,
-    R_d: np.ndarray,
-    M_t: np.ndarray,
+    R: FloatArray,
+    w: FloatArray,
+    R_d: FloatArray,
+    M_t: FloatArray,
     k1: float,
     k2: float,
-    w_ref: np.ndarray | None = None,
-    dw_ref: np.ndarray | None = None,
-) -> np.ndarray:
+    w_ref: npt.ArrayLike | None = None,
+    dw_ref: npt.ArrayLike | None = None,
+) -> FloatArray:
     """tau0 of (9)-(10) (body frame, N m), tracking R_d with body rate w_ref.
 
     With a moving reference (R_d' = R_d w_ref^) the rate command of (9) carries the
@@ -80,20 +82,21 @@ def attitude_terminal_law(
     e_R_dot = (0.5 * (tr * np.eye(3) - R_e_T) @ (w - w_ref_body)[..., None])[..., 0]
     w_d_dot = -k1 * e_R_dot - np.cross(w, w_ref_body) + (R_e_T @ dw_ref[..., None])[..., 0]
     Mw = w @ M_t.T
-    return -k2 * (w - w_d) @ M_t.T + np.cross(w, Mw) + w_d_dot @ M_t.T
+    tau: FloatArray = -k2 * (w - w_d) @ M_t.T + np.cross(w, Mw) + w_d_dot @ M_t.T
+    return tau
 
 
 def position_terminal_law(
-    p: np.ndarray,
-    v: np.ndarray,
-    R: np.ndarray,
+    p: FloatArray,
+    v: FloatArray,
+    R: FloatArray,
     ref: Reference,
     m_t: float,
     g: float,
     k3: float,
     k4: float,
     speed_cap_mps: float | None,
-) -> np.ndarray:
+) -> FloatArray:
     """F0 of (13)-(14), body frame (N); optional cap on the commanded relative speed."""
     p_e = p - ref.p_m
     v_rel = v - ref.v_mps
@@ -115,7 +118,13 @@ def position_terminal_law(
 class GeometricController(OuterController):
     kind = "geometric"
 
-    def __init__(self, model: PlatformModel, bounds: WrenchBounds, gains, speed_max_mps: float):
+    def __init__(
+        self,
+        model: PlatformModel,
+        bounds: WrenchBounds,
+        gains: GeometricGains,
+        speed_max_mps: float,
+    ):
         self.model, self.bounds, self.gains = model, bounds, gains
         self._M_t = model.inertia_total_kgm2
         self._speed_cap = speed_max_mps if gains.saturate_velocity else None
@@ -130,10 +139,10 @@ def terminal_wrench(
     state: PlatformState,
     ref: Reference,
     model: PlatformModel,
-    gains,
-    speed_cap_mps,
-    disturbance: tuple[np.ndarray, np.ndarray] | None = None,
-) -> np.ndarray:
+    gains: GeometricGains,
+    speed_cap_mps: float | None,
+    disturbance: tuple[npt.ArrayLike, npt.ArrayLike] | None = None,
+) -> FloatArray:
     """u0 = (F0, tau0) of the terminal laws (13)-(14) and (9)-(10), body frame, unclipped.
 
     ``disturbance``: an estimate (force world, torque body) the laws cancel, so that

@@ -39,6 +39,7 @@ from iap.control.base import (
 )
 from iap.fields import PositiveFloat, StrictModel
 from iap.model.platform import PlatformModel
+from iap.model.types import FloatArray
 from iap.model.wrench_set import WrenchBounds
 from iap.reference import Reference, ReferenceSource
 from iap.so3 import E3, log_so3
@@ -80,7 +81,7 @@ class LqrSettings(StrictModel):
     ] = "discrete"
 
 
-def error_model(mass_kg: float, inertia_kgm2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def error_model(mass_kg: float, inertia_kgm2: FloatArray) -> tuple[FloatArray, FloatArray]:
     """(A, B) of the linearised error dynamics above: 12 states, 6 inputs (dF, dtau)."""
     Z, eye = np.zeros((3, 3)), np.eye(3)
     N = np.block([[Z, eye], [Z, Z]])
@@ -91,7 +92,7 @@ def error_model(mass_kg: float, inertia_kgm2: np.ndarray) -> tuple[np.ndarray, n
     return A, B
 
 
-def weights(s: LqrSettings) -> tuple[np.ndarray, np.ndarray]:
+def weights(s: LqrSettings) -> tuple[FloatArray, FloatArray]:
     """(Q, R) of the cost: Q on (p_e, v_e, e_R, e_w), R on (dF, dtau)."""
     q = [
         s.position_weight_per_m2,
@@ -103,7 +104,7 @@ def weights(s: LqrSettings) -> tuple[np.ndarray, np.ndarray]:
     return np.diag(np.repeat(q, 3)), np.diag(np.repeat(r, 3))
 
 
-def zero_order_hold(A: np.ndarray, B: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+def zero_order_hold(A: FloatArray, B: FloatArray, dt_s: float) -> tuple[FloatArray, FloatArray]:
     """Exact discretisation of dx/dt = A x + B u with u held over dt_s."""
     n, m = B.shape
     M = np.zeros((n + m, n + m))
@@ -113,8 +114,8 @@ def zero_order_hold(A: np.ndarray, B: np.ndarray, dt_s: float) -> tuple[np.ndarr
 
 
 def lqr_gain(
-    A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, dt_s: float | None
-) -> np.ndarray:
+    A: FloatArray, B: FloatArray, Q: FloatArray, R: FloatArray, dt_s: float | None
+) -> FloatArray:
     """K with du = -K x: continuous (dt_s None) or discrete (ZOH at dt_s, cost Q dt, R dt)."""
     if dt_s is None:
         P = scipy.linalg.solve_continuous_are(A, B, Q, R)
@@ -125,7 +126,7 @@ def lqr_gain(
     return np.linalg.solve(Rd + Bd.T @ P @ Bd, Bd.T @ P @ Ad)
 
 
-def error_state(state: PlatformState, ref: Reference) -> np.ndarray:
+def error_state(state: PlatformState, ref: Reference) -> FloatArray:
     """x = (p_e, v_e, e_R, e_w) of the module docstring (m, m/s, rad, rad/s)."""
     R_e = ref.R.T @ state.R
     return np.concatenate(
@@ -141,7 +142,7 @@ def error_state(state: PlatformState, ref: Reference) -> np.ndarray:
 class LqrController(OuterController):
     kind = "lqr"
 
-    def __init__(self, model: PlatformModel, bounds: WrenchBounds, gain: np.ndarray):
+    def __init__(self, model: PlatformModel, bounds: WrenchBounds, gain: FloatArray):
         self.model, self.bounds, self.gain = model, bounds, gain
         self._m_t = model.mass_total_kg
         self._g = model.gravity_mps2

@@ -36,6 +36,7 @@ from iap.control.base import (
 )
 from iap.fields import NonNegFloat, PositiveFloat, StrictModel
 from iap.model.platform import PlatformModel
+from iap.model.types import FloatArray
 from iap.model.wrench_set import WrenchBounds
 from iap.reference import ReferenceSource
 from iap.so3 import E3, vee
@@ -96,20 +97,20 @@ class PidGains(StrictModel):
 class PidController(OuterController):
     kind = "pid"
 
-    def __init__(self, model: PlatformModel, bounds: WrenchBounds, gains):
+    def __init__(self, model: PlatformModel, bounds: WrenchBounds, gains: PidGains):
         self.model, self.bounds, self.gains = model, bounds, gains
         self._m_t = model.mass_total_kg
         self._g = model.gravity_mps2
         self._M_t = model.inertia_total_kgm2
-        self._M_t_inv = np.linalg.inv(self._M_t)
+        self._M_t_inv = np.asarray(np.linalg.inv(self._M_t), dtype=np.float64)  # same array
         self.reset()
 
     def reset(self, trim: HoverTrim | None = None) -> None:
         """``trim``: the integrators start where holding the platform at rest left them:
         F = m_t (-I_p - g e3) = F_trim and M_t (-I_R) = tau_trim (a loop without
         integral gain has no integrator: it stays at zero)."""
-        self.integral_position_mps2 = np.zeros(3)  # I_p, world
-        self.integral_attitude_radps2 = np.zeros(3)  # I_R, body
+        self.integral_position_mps2: FloatArray = np.zeros(3)  # I_p, world
+        self.integral_attitude_radps2: FloatArray = np.zeros(3)  # I_R, body
         self._t_prev_s: float | None = None
         if trim is None:
             return
@@ -165,11 +166,11 @@ class PidController(OuterController):
 
     def _antiwindup(
         self,
-        clipped: np.ndarray,
-        commanded: np.ndarray,
-        integrand: np.ndarray,
+        clipped: FloatArray,
+        commanded: FloatArray,
+        integrand: FloatArray,
         tracking_time_s: float,
-    ) -> np.ndarray:
+    ) -> FloatArray:
         """Correction added to one loop's integrand (accelerations, per s)."""
         mode = self.gains.anti_windup
         gap = clipped - commanded

@@ -9,14 +9,28 @@ Adding a controller: one module that exports a :class:`ControllerEntry`, one lin
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 from iap.control import geometric, lqr, pid
-from iap.control.base import ControllerContext, ControllerEntry, OuterController
+from iap.control.base import (
+    ControllerContext,
+    ControllerEntry,
+    OuterController,
+    controller_section,
+)
 from iap.control.gmpc.settings import GmpcConfig
 from iap.errors import ScenarioError
 from iap.reference import ReferenceSource
 
+if TYPE_CHECKING:
+    from iap.model.platform import PlatformModel
+    from iap.model.wrench_set import WrenchBounds
+    from iap.scenario.schema import Scenario
 
-def _make_gmpc(settings, model, bounds, context: ControllerContext) -> OuterController:
+
+def _make_gmpc(
+    settings: GmpcConfig, model: PlatformModel, bounds: WrenchBounds, context: ControllerContext
+) -> OuterController:
     """gmpc reads its settings and the terminal laws' gains from the whole scenario."""
     from iap.control.gmpc.controller import GmpcController  # heavy (CasADi): on demand
 
@@ -33,13 +47,13 @@ GMPC = ControllerEntry(
 )
 
 #: Every registered controller, in the order of --help and of `iap compare`'s columns.
-CONTROLLERS: tuple[ControllerEntry, ...] = (GMPC, geometric.ENTRY, pid.ENTRY, lqr.ENTRY)
+CONTROLLERS: tuple[ControllerEntry[Any], ...] = (GMPC, geometric.ENTRY, pid.ENTRY, lqr.ENTRY)
 
 CONTROLLER_KINDS = tuple(e.kind for e in CONTROLLERS)
 _BY_KIND = {e.kind: e for e in CONTROLLERS}
 
 
-def controller_entry(kind: str) -> ControllerEntry:
+def controller_entry(kind: str) -> ControllerEntry[Any]:
     """The registry entry of ``kind``; another kind is a ScenarioError on controller.kind."""
     if kind not in _BY_KIND:
         raise ScenarioError("controller.kind", f"one of {CONTROLLER_KINDS}", kind)
@@ -47,10 +61,15 @@ def controller_entry(kind: str) -> ControllerEntry:
 
 
 def make_controller(
-    kind: str, scenario, model, bounds, reference: ReferenceSource
+    kind: str,
+    scenario: Scenario,
+    model: PlatformModel,
+    bounds: WrenchBounds,
+    reference: ReferenceSource,
 ) -> OuterController:
     """Build the outer controller ``kind`` from its ``[controller.<kind>]`` table;
     ``reference``: the scenario's target as the loop built it."""
     entry = controller_entry(kind)
-    context = ControllerContext(scenario.controller.rate_hz, scenario.limits, reference, scenario)
+    rate_hz = controller_section(scenario).rate_hz
+    context = ControllerContext(rate_hz, scenario.limits, reference, scenario)
     return entry.factory(getattr(scenario.controller, kind), model, bounds, context)

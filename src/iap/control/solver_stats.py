@@ -2,13 +2,23 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
+from typing import Any
+
 import numpy as np
 
 
 def solve_time_stats(
-    solver: str, times_s: list[float], failures: int, horizon: int, step_s: float, setup_s: float
-) -> dict:
-    """Counts and solve times in ms; the first solve (cold, to convergence) apart."""
+    solver: str,
+    times_s: Sequence[float],
+    failures: int | Mapping[str, int],
+    horizon: int,
+    step_s: float,
+    setup_s: float,
+) -> dict[str, Any]:
+    """Counts and solve times in ms; the first solve (cold, to convergence) apart.
+
+    ``failures``: a count, or counts by reason (gmpc), reported as given."""
     ts = np.array(times_s[1:] or times_s) * 1e3
     return {
         "solver": solver,

@@ -14,27 +14,32 @@ the n sub-UAVs.
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
+
+from iap.model.types import FloatArray
 
 
 class SubUavAttitudeController:
     def __init__(
         self,
-        inertia_kgm2: np.ndarray,
-        torque_max_nm: np.ndarray,
+        inertia_kgm2: npt.ArrayLike,
+        torque_max_nm: npt.ArrayLike,
         natural_frequency_radps: float,
         damping_ratio: float,
-    ):
+    ) -> None:
         self.J = np.asarray(inertia_kgm2, dtype=float)  # (n, 3, 3)
         self.torque_max_nm = np.asarray(torque_max_nm, dtype=float)[:, None]
         self.k_R = natural_frequency_radps**2
         self.k_w = 2.0 * damping_ratio * natural_frequency_radps
 
-    def torque(self, R: np.ndarray, w: np.ndarray, R_d: np.ndarray) -> np.ndarray:
+    def torque(self, R: FloatArray, w: FloatArray, R_d: FloatArray) -> FloatArray:
         """(n, 3) body torques for attitudes R (n,3,3), rates w (n,3), commands R_d."""
         E = np.einsum("nji,njk->nik", R_d, R)  # R_d^T R
         e_R = 0.5 * np.stack(
             [E[:, 2, 1] - E[:, 1, 2], E[:, 0, 2] - E[:, 2, 0], E[:, 1, 0] - E[:, 0, 1]], axis=1
         )
         Jw = np.einsum("nij,nj->ni", self.J, w)
-        tau = np.einsum("nij,nj->ni", self.J, -self.k_R * e_R - self.k_w * w) + np.cross(w, Jw)
+        tau: FloatArray = np.einsum(
+            "nij,nj->ni", self.J, -self.k_R * e_R - self.k_w * w
+        ) + np.cross(w, Jw)
         return np.clip(tau, -self.torque_max_nm, self.torque_max_nm)
