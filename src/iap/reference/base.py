@@ -14,6 +14,7 @@ from typing import Protocol
 
 import numpy as np
 
+from iap.model.types import FloatArray
 from iap.so3 import exp_so3
 
 
@@ -26,12 +27,12 @@ class Reference:
     target has zero derivatives; time-varying references fill them in.
     """
 
-    p_m: np.ndarray
-    R: np.ndarray
-    v_mps: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    a_mps2: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    w_radps: np.ndarray = field(default_factory=lambda: np.zeros(3))  # body rate of R
-    dw_radps2: np.ndarray = field(default_factory=lambda: np.zeros(3))  # its derivative
+    p_m: FloatArray
+    R: FloatArray
+    v_mps: FloatArray = field(default_factory=lambda: np.zeros(3))
+    a_mps2: FloatArray = field(default_factory=lambda: np.zeros(3))
+    w_radps: FloatArray = field(default_factory=lambda: np.zeros(3))  # body rate of R
+    dw_radps2: FloatArray = field(default_factory=lambda: np.zeros(3))  # its derivative
 
 
 class ReferenceSource(Protocol):

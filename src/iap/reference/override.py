@@ -33,19 +33,20 @@ class Overridden:
 
     is_constant = False
 
-    def __init__(self, source: ReferenceSource, override: TargetOverride):
+    def __init__(self, source: ReferenceSource, override: TargetOverride) -> None:
         self.source, self.override = source, override
         self._t_s: float | None = None
         self._ref: Reference | None = None
         self._replaced = False
 
     def at(self, t_s: float) -> Reference:
-        if t_s != self._t_s:
+        ref = self._ref
+        if t_s != self._t_s or ref is None:  # (ref is None only before the first call)
             own = self.source.at(t_s)
-            self._ref = self.override.reference(t_s, own)
-            self._replaced = self._ref is not own
+            ref = self._ref = self.override.reference(t_s, own)
+            self._replaced = ref is not own
             self._t_s = t_s
-        return self._ref
+        return ref
 
     def preview(self, t_s: float, ahead_s: Sequence[float]) -> list[Reference]:
         ref = self.at(t_s)

@@ -12,18 +12,24 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
 from scipy.interpolate import CubicSpline
 from scipy.spatial.transform import Rotation, RotationSpline
 
-from iap.reference.base import Reference
+from iap.model.types import FloatArray
+from iap.reference.base import Reference, ReferenceSource
 from iap.so3 import exp_so3, matrix_from_rotvec, vee
+
+if TYPE_CHECKING:
+    from iap.scenario.schema import Scenario, TargetTrajectory, Waypoint
 
 _H = 1e-4  # s, finite-difference step
 
 
-def reference_from_scenario(scenario, com_in_mp_m: np.ndarray):
+def reference_from_scenario(scenario: Scenario, com_in_mp_m: npt.ArrayLike) -> ReferenceSource:
     """The scenario's ``[target]`` (with its ``[target.trajectory]``, if any) as a
     source of the COM reference; ``com_in_mp_m``: w_c, the system's COM in the MP body
     frame (m). The one place the scenario's target is turned into a reference."""
@@ -44,7 +50,7 @@ class Constant:
 
     is_constant = True
 
-    def __init__(self, ref: Reference):
+    def __init__(self, ref: Reference) -> None:
         self.ref = ref
 
     def at(self, t_s: float) -> Reference:
@@ -60,11 +66,11 @@ class _MovingTarget:
 
     is_constant = False
 
-    def __init__(self, p0: np.ndarray, R0: np.ndarray, com_in_mp_m: np.ndarray):
+    def __init__(self, p0: FloatArray, R0: FloatArray, com_in_mp_m: FloatArray) -> None:
         self.p0, self.R0, self.w_c = p0, R0, com_in_mp_m
         self._memo: dict[int, Reference] = {}
 
-    def pose(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+    def pose(self, t_s: float) -> tuple[FloatArray, FloatArray]:
         """(p, R) of the MP centre at t_s: world NED position (m), world-from-body attitude."""
         raise NotImplementedError
 
@@ -84,11 +90,11 @@ class _MovingTarget:
     def preview(self, t_s: float, ahead_s: Sequence[float]) -> list[Reference]:
         return [self.at(t_s + a) for a in ahead_s]
 
-    def _com(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+    def _com(self, t_s: float) -> tuple[FloatArray, FloatArray]:
         p, R = self.pose(t_s)
         return p + R @ self.w_c, R
 
-    def _body_rate(self, t_s: float) -> np.ndarray:
+    def _body_rate(self, t_s: float) -> FloatArray:
         R_m, R_p = self.pose(t_s - _H)[1], self.pose(t_s + _H)[1]
         R = self.pose(t_s)[1]
         return vee(R.T @ (R_p - R_m)) / (2 * _H)
@@ -112,7 +118,13 @@ class Waypoints(_MovingTarget):
     attitude R0 exp(rotvec^) by a rotation spline; held before the first and after the
     last. ``waypoints``: items with t_s (s), position_m (m, NED), attitude_rotvec_rad."""
 
-    def __init__(self, p0, R0, com_in_mp_m, waypoints):
+    def __init__(
+        self,
+        p0: FloatArray,
+        R0: FloatArray,
+        com_in_mp_m: FloatArray,
+        waypoints: Sequence[Waypoint],
+    ) -> None:
         super().__init__(p0, R0, com_in_mp_m)
         t = np.array([w.t_s for w in waypoints])
         self._t_span = (t[0], t[-1])
@@ -122,7 +134,7 @@ class Waypoints(_MovingTarget):
         )
         self._rot = RotationSpline(t, rots)
 
-    def pose(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+    def pose(self, t_s: float) -> tuple[FloatArray, FloatArray]:
         tc = min(max(t_s, self._t_span[0]), self._t_span[1])
         return self.p0 + self._pos(tc), self._rot(tc).as_matrix()
 
@@ -133,11 +145,13 @@ class FigureEight(_MovingTarget):
     attitude_amplitude_deg, attitude_period_s (s), ramp_s (s) -- the scenario's
     ``[target.trajectory]`` of kind figure_eight."""
 
-    def __init__(self, p0, R0, com_in_mp_m, spec):
+    def __init__(
+        self, p0: FloatArray, R0: FloatArray, com_in_mp_m: FloatArray, spec: TargetTrajectory
+    ) -> None:
         super().__init__(p0, R0, com_in_mp_m)
         self.spec = spec
 
-    def pose(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+    def pose(self, t_s: float) -> tuple[FloatArray, FloatArray]:
         sp = self.spec
         s = _quintic_ramp(t_s, sp.ramp_s)
         w = 2 * math.pi / sp.period_s
