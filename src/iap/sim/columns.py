@@ -15,10 +15,18 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from iap.model.types import FloatArray
 from iap.so3 import quat_wxyz_from_matrix
+
+if TYPE_CHECKING:
+    from iap.allocation.base import Allocation
+    from iap.control.base import ControlOutput
+    from iap.dynamics.full_plant import PlantOutputs, PlantState
+    from iap.model.wrench_set import WrenchBounds
 
 XYZ = ("x", "y", "z")
 WXYZ = ("w", "x", "y", "z")
@@ -30,16 +38,16 @@ class StepFacts:
     """One outer step as the log sees it (arrays as the loop holds them)."""
 
     t_s: float
-    state: object  # iap.dynamics.full_plant state: .x, .R (R[0] the MP, R[1:] sub-UAVs)
-    p_mp_m: np.ndarray  # MP centre position, world (m)
-    v_mp_mps: np.ndarray  # MP centre velocity, world (m/s)
-    out: object  # the outer controller's ControlOutput
-    alloc: object  # the allocation's result
-    disturbance: np.ndarray  # (6,) disturbance applied over the last chunk, MP body
-    target_mp: tuple[np.ndarray, np.ndarray]  # MP-centre target: position m, quaternion
-    outputs: object  # the plant's outputs at ``state`` (FullPlant.outputs)
-    thrust_n: np.ndarray  # (n,) each sub-UAV's actual thrust (N)
-    bounds: object  # the wrench bounds U (WrenchBounds)
+    state: PlantState  # iap.dynamics.full_plant state: .x, .R (R[0] the MP, R[1:] sub-UAVs)
+    p_mp_m: FloatArray  # MP centre position, world (m)
+    v_mp_mps: FloatArray  # MP centre velocity, world (m/s)
+    out: ControlOutput  # the outer controller's ControlOutput
+    alloc: Allocation  # the allocation's result
+    disturbance: FloatArray  # (6,) disturbance applied over the last chunk, MP body
+    target_mp: tuple[FloatArray, FloatArray]  # MP-centre target: position m, quaternion
+    outputs: PlantOutputs  # the plant's outputs at ``state`` (FullPlant.outputs)
+    thrust_n: FloatArray  # (n,) each sub-UAV's actual thrust (N)
+    bounds: WrenchBounds  # the wrench bounds U (WrenchBounds)
 
 
 @dataclass(frozen=True)
@@ -80,19 +88,21 @@ class ColumnGroup:
         subs = range(1, n_sub_uavs + 1)
         return [name for i in subs for c in self.columns for name in c.names(i)]
 
-    def values(self, facts: StepFacts, n_sub_uavs: int) -> list:
+    def values(self, facts: StepFacts, n_sub_uavs: int) -> list[object]:
         if not self.per_sub_uav:
             return [c.value(facts) for c in self.columns]
         return [c.value(facts, i) for i in range(n_sub_uavs) for c in self.columns]
 
 
-def _expand(name: str, parts: tuple[str, ...], **fmt) -> list[str]:
+def _expand(name: str, parts: tuple[str, ...], **fmt: object) -> list[str]:
     if not parts:
         return [name.format(**fmt)]
     return [name.format(p, **fmt) for p in parts]
 
 
-def _info_column(name: str, description: str, unit: str = "", parts=()) -> Column:
+def _info_column(
+    name: str, description: str, unit: str = "", parts: tuple[str, ...] = ()
+) -> Column:
     """A per-step fact an optimising controller reports in ControlOutput.info under the
     column's own names (NaN for the other controllers)."""
     names = _expand(name, parts)
@@ -103,8 +113,9 @@ def _info_column(name: str, description: str, unit: str = "", parts=()) -> Colum
     return Column(name, unit, description, value, parts)
 
 
-def _R0(f: StepFacts) -> np.ndarray:
-    return f.state.R[0]
+def _R0(f: StepFacts) -> FloatArray:
+    R0: FloatArray = f.state.R[0]
+    return R0
 
 
 PLATFORM = ColumnGroup(
@@ -237,7 +248,7 @@ def column_names(n_sub_uavs: int) -> list[str]:
     return [name for g in LAYOUT for name in g.names(n_sub_uavs)]
 
 
-def row(facts: StepFacts, n_sub_uavs: int) -> np.ndarray:
+def row(facts: StepFacts, n_sub_uavs: int) -> FloatArray:
     """One log row, in :func:`column_names` order (floats)."""
     values = [v for g in LAYOUT for v in g.values(facts, n_sub_uavs)]
     return np.concatenate([np.ravel(np.asarray(v, dtype=float)) for v in values])

@@ -6,10 +6,24 @@ injected (a false detection); times in s, thrusts in N.
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from iap.faults.motion_residual import MotionResidual
+    from iap.faults.motor_detector import MotorFaultDetector
+    from iap.faults.reconfigure import Reconfiguration
+    from iap.scenario.schema import MotorFault
+
 
 def motor_faults_summary(
-    injected, detector, motion, source: str, reactions: list[dict], reconfiguration
-) -> dict | None:
+    injected: Sequence[MotorFault],
+    detector: MotorFaultDetector | None,
+    motion: MotionResidual | None,
+    source: str,
+    reactions: Sequence[Mapping[str, Any]],
+    reconfiguration: Reconfiguration,
+) -> dict[str, Any] | None:
     """The "faults" part of a run with motor faults or fault detection (None without).
 
     ``injected``: the scenario's faults (MotorFaultInjection.faults); ``detector``,
@@ -43,7 +57,13 @@ def motor_faults_summary(
     }
 
 
-def _motor_record(injected: str, sub_uav: int, kind, at_s, reaction: dict | None) -> dict:
+def _motor_record(
+    injected: str,
+    sub_uav: int,
+    kind: str | None,
+    at_s: float | None,
+    reaction: Mapping[str, Any] | None,
+) -> dict[str, Any]:
     """One summary.json "faults" entry for a motor fault."""
     if reaction is None:
         return {

@@ -27,11 +27,12 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from iap.allocation import make_allocator
-from iap.control.base import HoverTrim, PlatformState
+from iap.control.base import HoverTrim, PlatformState, controller_section
 from iap.control.registry import make_controller
 from iap.control.sub_uav_attitude import SubUavAttitudeController
 from iap.dynamics.disturbance import DisturbanceModel
@@ -43,6 +44,7 @@ from iap.faults.motor_detector import MotorFaultDetector
 from iap.faults.reconfigure import Reconfiguration
 from iap.model.active_set import planning_model
 from iap.model.platform import PlatformModel
+from iap.model.types import FloatArray
 from iap.model.wrench_set import WrenchBounds
 from iap.reference import (
     Overridden,
@@ -57,6 +59,11 @@ from iap.sim.fault_summary import motor_faults_summary
 from iap.sim.link import SetpointLink, link_from_scenario
 from iap.sim.trajectory_log import TrajectoryLog
 from iap.so3 import E3, matrix_from_rotvec, quat_wxyz_from_matrix
+
+if TYPE_CHECKING:
+    from iap.allocation.base import Allocation
+    from iap.dynamics.full_plant import PlantState
+    from iap.faults.motor_detector import MotorFaultDetection
 
 ALLOCATION_EXACT_TOL = 1e-6  # |u0 - B f| below this counts as the exact wrench
 
@@ -74,34 +81,35 @@ class RunCounters:
     max_orthonormality_error: float = 0.0
     diverged_reason: str | None = None
     error: str | None = None
+    interrupted_at_s: float | None = None  # Ctrl-C: where the run stopped (s)
 
 
 @dataclass
 class SimResult:
     scenario: Scenario
     controller_kind: str
-    trajectory: dict[str, np.ndarray]
+    trajectory: dict[str, FloatArray]
     counters: RunCounters
     wall_time_s: float
     simulated_s: float
-    controller_stats: dict | None = None
-    bus: dict | None = None  # Swarmlink statistics with a [bus] table (iap.bus.link)
-    faults: dict | None = None  # motor faults: records, detector, descent (iap.faults)
+    controller_stats: dict[str, Any] | None = None
+    bus: dict[str, Any] | None = None  # Swarmlink statistics with a [bus] table (iap.bus.link)
+    faults: dict[str, Any] | None = None  # motor faults: records, detector, descent (iap.faults)
 
 
 @dataclass
 class _Run:
     """One run's moving parts, handed from step to step."""
 
-    state: object  # the plant's state (FullPlant)
+    state: PlantState  # the plant's state (FullPlant)
     log: TrajectoryLog
     counters: RunCounters
     link: SetpointLink
     reference: ReferenceSource  # in force: the scenario's, a ground station's, a descent's
     progress: Callable[[float], None] | None
     n_steps: int  # physics steps in duration_s
-    sub_torque: np.ndarray  # (n, 3) the sub-UAVs' attitude torques, held over an inner period
-    disturbance: np.ndarray  # (6,) disturbance over the last chunk, MP body (N, N m)
+    sub_torque: FloatArray  # (n, 3) the sub-UAVs' attitude torques, held over an inner period
+    disturbance: FloatArray  # (6,) disturbance over the last chunk, MP body (N, N m)
 
 
 def steps_per_period(rate_hz: float, dt_s: float, field_name: str) -> int:
@@ -143,7 +151,7 @@ class Simulation:
                 csc.limits, c_model.mass_total_kg, c_model.gravity_mps2
             )
         self.controller = make_controller(
-            csc.controller.kind, csc, c_model, c_bounds, self.reference
+            controller_section(csc).kind, csc, c_model, c_bounds, self.reference
         )
         self.allocator = make_allocator(csc.allocation, c_model)
         self.attitude = SubUavAttitudeController(
@@ -153,7 +161,9 @@ class Simulation:
             sc.sub_uav_control.damping_ratio,
         )
         self.dt = sc.simulation.physics_step_s
-        self.outer_every = steps_per_period(sc.controller.rate_hz, self.dt, "controller.rate_hz")
+        self.outer_every = steps_per_period(
+            controller_section(sc).rate_hz, self.dt, "controller.rate_hz"
+        )
         self.inner_every = steps_per_period(
             sc.sub_uav_control.rate_hz, self.dt, "sub_uav_control.rate_hz"
         )
@@ -182,14 +192,14 @@ class Simulation:
         self.motion = (
             MotionResidual(c_model, fd) if fd.enabled and fd.source != "telemetry" else None
         )
-        self._motor_reactions: list[dict] = []
+        self._motor_reactions: list[dict[str, Any]] = []
         # ideal, or over Swarmlink with a [bus] table (failed sub-UAVs go through
         # self.reconfiguration)
         self.link: SetpointLink = link_from_scenario(
             sc, c_model, self.chunk * self.dt, self.allocator, self.reconfiguration
         )
 
-    def _mp_target(self, ref: Reference) -> tuple[np.ndarray, np.ndarray]:
+    def _mp_target(self, ref: Reference) -> tuple[FloatArray, FloatArray]:
         """(position, quaternion wxyz) of the MP centre that the reference ``ref`` means."""
         return ref.p_m - ref.R @ self.model.com_in_mp_m, quat_wxyz_from_matrix(ref.R)
 
@@ -211,7 +221,7 @@ class Simulation:
             torque_body_nm=-torque_d_body / gain,
         )
 
-    def initial_state(self, trim: HoverTrim | None = None):
+    def initial_state(self, trim: HoverTrim | None = None) -> PlantState:
         """The scenario's [initial] state, each sub-UAV at the attitude and thrust the
         allocation gives for the command ``trim`` (the plant applies it x thrust_gain).
 
@@ -269,7 +279,13 @@ class Simulation:
         return self._result(r, k * self.dt, wall0)
 
     # ---- the run's steps -------------------------------------------------------------------
-    def _start(self, csv_path, progress, link: SetpointLink, target) -> _Run:
+    def _start(
+        self,
+        csv_path: Path | None,
+        progress: Callable[[float], None] | None,
+        link: SetpointLink,
+        target: TargetOverride | None,
+    ) -> _Run:
         """The controller reset and the plant at the initial state (held hover when
         ``[initial] settled``), the log opened."""
         sc = self.scenario
@@ -349,7 +365,9 @@ class Simulation:
         source = self.reference if target is None else Overridden(self.reference, target)
         return Overridden(source, self.reconfiguration)
 
-    def _divergence(self, t: float, p_mp, v_mp, p_target) -> str | None:
+    def _divergence(
+        self, t: float, p_mp: FloatArray, v_mp: FloatArray, p_target: FloatArray
+    ) -> str | None:
         """Why the run has diverged at t (MP position error or speed beyond the scenario's
         limits, m and m/s), None when it has not."""
         lim = self.scenario.simulation
@@ -379,7 +397,14 @@ class Simulation:
         inputs = PlantInputs(thrust_sub * gain, torque, r.disturbance, override)
         r.state = plant.advance(state, inputs, self.dt, steps)
 
-    def _detect_motor_faults(self, k: int, t: float, state, thrust_now, thrust_sub) -> None:
+    def _detect_motor_faults(
+        self,
+        k: int,
+        t: float,
+        state: PlantState,
+        thrust_now: FloatArray,
+        thrust_sub: FloatArray,
+    ) -> None:
         """Thrust telemetry against the commands (every loop instant) and the platform's
         motion (sampled every instant, judged every outer step); a detection reacts."""
         excluded = self.allocator.excluded
@@ -387,6 +412,8 @@ class Simulation:
             for d in self.detector.update(t, thrust_now, thrust_sub, excluded):
                 self._motor_fault_detected(d, "telemetry")
         if self.motion is not None:
+            # built only with the telemetry detector, whose lag model gives the thrusts
+            assert self.detector is not None
             self.motion.sample(t, state.R[0], state.R[1:], self.detector.expected_n)
             if k % self.outer_every == 0:
                 found = self.motion.update(
@@ -421,7 +448,7 @@ class Simulation:
         )
 
     # ---- motor faults (docs/faults.md; the summary: iap.sim.fault_summary) --------------
-    def _motor_fault_detected(self, d, source: str) -> None:
+    def _motor_fault_detected(self, d: MotorFaultDetection, source: str) -> None:
         """A detector declared sub-UAV d.index failed: the shared reaction."""
         if any(r["detection"].index == d.index for r in self._motor_reactions):
             return  # the other detector found it first
@@ -434,7 +461,7 @@ class Simulation:
         self._motor_reactions.append({"detection": d, **rec})
 
 
-def _count_allocation(counters: RunCounters, alloc) -> None:
+def _count_allocation(counters: RunCounters, alloc: Allocation) -> None:
     """One outer step's allocation in the counters: outside the cone / thrust range, and
     its residual |u0 - B f| (N or N m)."""
     counters.outer_steps += 1

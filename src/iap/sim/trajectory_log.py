@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from iap.model.types import FloatArray
 from iap.sim.columns import (  # noqa: F401  (CONTROLLER_COLUMNS, WRENCH_SUFFIXES: public here)
     CONTROLLER_COLUMNS,
     WRENCH_SUFFIXES,
@@ -34,20 +35,20 @@ class TrajectoryLog:
 
     def __init__(self, n_sub_uavs: int, csv_path: Path | None = None, flush_every: int = 50):
         self.columns = trajectory_columns(n_sub_uavs)
-        self.rows: list[np.ndarray] = []
+        self.rows: list[FloatArray] = []
         self._flush_every = flush_every
         self._file = open(csv_path, "w", newline="") if csv_path else None  # noqa: SIM115
         self._writer = csv.writer(self._file) if self._file else None
         if self._writer:
             self._writer.writerow(self.columns)
 
-    def append(self, row: np.ndarray) -> None:
+    def append(self, row: FloatArray) -> None:
         if row.shape != (len(self.columns),):
             raise ValueError(f"row has {row.shape} values, expected {len(self.columns)}")
         self.rows.append(row)
         if self._writer:
             self._writer.writerow([f"{v:.10g}" for v in row])
-            if len(self.rows) % self._flush_every == 0:
+            if len(self.rows) % self._flush_every == 0 and self._file is not None:
                 self._file.flush()
 
     def close(self) -> None:
@@ -55,6 +56,6 @@ class TrajectoryLog:
             self._file.flush()
             self._file.close()
 
-    def as_dict(self) -> dict[str, np.ndarray]:
+    def as_dict(self) -> dict[str, FloatArray]:
         data = np.array(self.rows) if self.rows else np.empty((0, len(self.columns)))
         return {c: data[:, j] for j, c in enumerate(self.columns)}
