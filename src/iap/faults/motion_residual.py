@@ -27,9 +27,15 @@ What it cannot tell: an unmodelled disturbance shaped like one sub-UAV's column
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from iap.faults.motor_detector import LOST_BELOW_N, MotorFaultDetection
+
+if TYPE_CHECKING:
+    from iap.model.platform import PlatformModel
+    from iap.scenario.schema import FaultDetection
 
 #: The one-sub-UAV fit must leave at most this share of the residual unexplained.
 ISOLATION_RATIO = 0.3
@@ -38,7 +44,7 @@ ISOLATION_RATIO = 0.3
 class MotionResidual:
     """``model``: the controller side's platform model; ``cfg``: [fault_detection]."""
 
-    def __init__(self, model, cfg):
+    def __init__(self, model: PlatformModel, cfg: FaultDetection) -> None:
         self.cfg, self.model, self.n = cfg, model, model.n
         self.m = model.mass_total_kg
         self.g = model.gravity_mps2
