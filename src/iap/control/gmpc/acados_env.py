@@ -15,6 +15,7 @@ import ctypes
 import functools
 import os
 from pathlib import Path
+from typing import Any
 
 from iap.errors import IapError
 
@@ -34,13 +35,16 @@ def acados_install_dir() -> Path:
 
 
 @functools.cache
-def acados_template():
-    """The acados_template module, with the environment it needs set up."""
+def acados_template() -> Any:
+    """The acados_template module, with the environment it needs set up (acados ships
+    no type information: Any)."""
     import casadi
 
-    if not casadi.__version__.startswith("3.8") or not casadi.has_nlpsol("ipopt"):
+    # casadi's stubs lack __version__ (the module has it)
+    version: str = casadi.__version__  # type: ignore[attr-defined]
+    if not version.startswith("3.8") or not casadi.has_nlpsol("ipopt"):
         raise IapError(
-            f"casadi {casadi.__version__} is the trimmed copy comma-deps-acados ships; "
+            f"casadi {version} is the trimmed copy comma-deps-acados ships; "
             f"repair it with: {CASADI_FIX}"
         )
     install = acados_install_dir()

@@ -25,8 +25,10 @@ import json
 import logging
 import os
 import time
+from collections.abc import Callable, Iterator
 from ctypes import c_char_p, c_int, c_void_p
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -34,6 +36,7 @@ from iap.control.gmpc import problem as problem_module
 from iap.control.gmpc.acados_env import acados_install_dir, acados_template
 from iap.control.gmpc.backend import SolveStatus
 from iap.control.gmpc.problem import ChannelOcp
+from iap.model.types import FloatArray
 
 log = logging.getLogger(__name__)
 
@@ -84,7 +87,7 @@ def shape_key(ch: ChannelOcp, horizon: int, tag: str) -> str:
     return f"iap_{ch.name}_{h.hexdigest()[:12]}"
 
 
-def _acados_ocp(ch: ChannelOcp, horizon: int, name: str, export_dir: Path, hpipm_mode: str):
+def _acados_ocp(ch: ChannelOcp, horizon: int, name: str, export_dir: Path, hpipm_mode: str) -> Any:
     at = acados_template()
     ocp = at.AcadosOcp()
     model = at.AcadosModel()
@@ -162,7 +165,7 @@ def _acados_ocp(ch: ChannelOcp, horizon: int, name: str, export_dir: Path, hpipm
     return ocp
 
 
-def load_or_build(name: str, make_ocp) -> tuple[object, float, bool]:
+def load_or_build(name: str, make_ocp: Callable[[Path], Any]) -> tuple[Any, float, bool]:
     """The acados solver ``name`` from the cache, generated and compiled first if absent.
 
     ``make_ocp(export_dir)`` returns the AcadosOcp (exporting into ``export_dir``).
@@ -220,7 +223,7 @@ class AcadosChannelSolver:
         self._bind(solver)
 
     # ---- fast C bindings -------------------------------------------------------------
-    def _bind(self, s) -> None:
+    def _bind(self, s: Any) -> None:
         lib = s.shared_lib
         self._config, self._dims = s.nlp_config, s.nlp_dims
         self._out, self._in, self._capsule = s.nlp_out, s.nlp_in, s.capsule
@@ -245,31 +248,31 @@ class AcadosChannelSolver:
         self._P_at = [self._P[i].ctypes.data for i in range(N + 1)]
 
     @staticmethod
-    def _ptr(a: np.ndarray):
+    def _ptr(a: FloatArray) -> c_void_p:
         return a.ctypes.data_as(c_void_p)
 
-    def set_cost(self, stage: int, field: str, value: np.ndarray) -> None:
+    def set_cost(self, stage: int, field: str, value: FloatArray) -> None:
         self._solver.cost_set(stage, field, value)  # set-up only: the stock, checked call
 
-    def set_params(self, stage: int, p: np.ndarray) -> None:
+    def set_params(self, stage: int, p: FloatArray) -> None:
         self._P[stage] = p
         self._params(self._capsule, stage, self._P_at[stage], self._P.shape[1])
 
-    def set_x0(self, x0: np.ndarray) -> None:
+    def set_x0(self, x0: FloatArray) -> None:
         x0 = np.ascontiguousarray(x0, dtype=float)
         self._con_set(self._config, self._dims, self._in, 0, b"lbx", self._ptr(x0))
         self._con_set(self._config, self._dims, self._in, 0, b"ubx", self._ptr(x0))
 
-    def set_constraint(self, stage: int, field: str, value: np.ndarray) -> None:
+    def set_constraint(self, stage: int, field: str, value: FloatArray) -> None:
         v = np.ascontiguousarray(value, dtype=float)
         self._con_set(self._config, self._dims, self._in, stage, field.encode(), self._ptr(v))
 
-    def set_matrix(self, stage: int, field: str, value: np.ndarray) -> None:
+    def set_matrix(self, stage: int, field: str, value: FloatArray) -> None:
         """A constraint matrix (C, D), passed column-major as acados expects."""
         v = np.asfortranarray(value, dtype=float)
         self._con_set(self._config, self._dims, self._in, stage, field.encode(), self._ptr(v))
 
-    def set_iterate(self, X: np.ndarray, U: np.ndarray) -> None:
+    def set_iterate(self, X: FloatArray, U: FloatArray) -> None:
         """Initial guess: X (N+1, nx), U (N, nu)."""
         self._X[:], self._U[:] = X, U
         out_set, c, d, o = self._out_set, self._config, self._dims, self._out
@@ -285,7 +288,7 @@ class AcadosChannelSolver:
     def solve(self) -> SolveStatus:
         return acados_status(int(self._solve(self._capsule)))
 
-    def get_iterate(self) -> tuple[np.ndarray, np.ndarray]:
+    def get_iterate(self) -> tuple[FloatArray, FloatArray]:
         out_get, c, d, o = self._out_get, self._config, self._dims, self._out
         for i, at in enumerate(self._X_at):
             out_get(c, d, o, i, b"x", at)
@@ -293,12 +296,12 @@ class AcadosChannelSolver:
             out_get(c, d, o, i, b"u", at)
         return self._X.copy(), self._U.copy()
 
-    def get_u0(self) -> np.ndarray:
+    def get_u0(self) -> FloatArray:
         u = np.empty(self.nu)
         self._out_get(self._config, self._dims, self._out, 0, b"u", self._ptr(u))
         return u
 
-    def terminal_slack(self) -> np.ndarray:
+    def terminal_slack(self) -> FloatArray:
         """Upper slacks of the terminal soft constraints (0 where they hold exactly),
         ordered as acados orders them: state bounds, linear, nonlinear."""
         ns_e = len(self.ch.bx_idx) + self.ch.ng_e + len(self.ch.h_e_soft)
@@ -308,7 +311,7 @@ class AcadosChannelSolver:
 
 
 @contextlib.contextmanager
-def _quiet_fds():
+def _quiet_fds() -> Iterator[None]:
     """Silence the compiler's output on the real stdout/stderr during a build."""
     saved = [os.dup(1), os.dup(2)]
     devnull = os.open(os.devnull, os.O_WRONLY)
@@ -344,36 +347,37 @@ class FailoverChannelSolver:
         self.name = self.fast.name
         self.build_time_s = self.fast.build_time_s + self.safe.build_time_s
         self.built_now = self.fast.built_now or self.safe.built_now
-        self._calls: dict[tuple, tuple] = {}  # (method, stage, field) -> its arguments
-        self._guess = None
+        # (method, stage, field) -> its arguments
+        self._calls: dict[tuple[str, int, str], tuple[Any, ...]] = {}
+        self._guess: tuple[FloatArray, FloatArray] | None = None
         self._active = self.fast
         self.failovers = 0
 
-    def set_cost(self, stage, field, value):
+    def set_cost(self, stage: int, field: str, value: FloatArray) -> None:
         self.fast.set_cost(stage, field, value)
         self.safe.set_cost(stage, field, value)
 
-    def set_params(self, stage, p):
+    def set_params(self, stage: int, p: FloatArray) -> None:
         self._calls[("set_params", stage, "")] = (stage, p)
         self.fast.set_params(stage, p)
 
-    def set_x0(self, x0):
+    def set_x0(self, x0: FloatArray) -> None:
         self._calls[("set_x0", 0, "")] = (x0,)
         self.fast.set_x0(x0)
 
-    def set_constraint(self, stage, field, value):
+    def set_constraint(self, stage: int, field: str, value: FloatArray) -> None:
         self._calls[("set_constraint", stage, field)] = (stage, field, np.array(value, float))
         self.fast.set_constraint(stage, field, value)
 
-    def set_matrix(self, stage, field, value):
+    def set_matrix(self, stage: int, field: str, value: FloatArray) -> None:
         self._calls[("set_matrix", stage, field)] = (stage, field, np.array(value, float))
         self.fast.set_matrix(stage, field, value)
 
-    def set_iterate(self, X, U):
+    def set_iterate(self, X: FloatArray, U: FloatArray) -> None:
         self._guess = (X, U)  # the caller hands over fresh arrays
         self.fast.set_iterate(X, U)
 
-    def reset_memory(self):
+    def reset_memory(self) -> None:
         self.fast.reset_memory()
         self.safe.reset_memory()
 
@@ -394,11 +398,11 @@ class FailoverChannelSolver:
             self.fast.set_iterate(*self.safe.get_iterate())
         return status
 
-    def get_iterate(self):
+    def get_iterate(self) -> tuple[FloatArray, FloatArray]:
         return self._active.get_iterate()
 
-    def get_u0(self):
+    def get_u0(self) -> FloatArray:
         return self._active.get_u0()
 
-    def terminal_slack(self):
+    def terminal_slack(self) -> FloatArray:
         return self._active.terminal_slack()

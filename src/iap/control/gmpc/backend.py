@@ -19,9 +19,12 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
-import numpy as np
+from iap.model.types import FloatArray
+
+if TYPE_CHECKING:
+    from iap.control.gmpc.problem import ChannelOcp
 
 
 class SolveStatus(enum.Enum):
@@ -84,41 +87,49 @@ class ChannelBackend(Protocol):
     built_now: bool  # built by this process (not loaded from the cache)
     failovers: int  # solves a backup solver took over (so far)
 
-    def set_cost(self, stage: int, field: str, value: np.ndarray) -> None:
+    def set_cost(self, stage: int, field: str, value: FloatArray) -> None:
         """Cost data, fixed during a run: "W" the residual weight (ny, ny) (stage N:
         (ny_e, ny_e)); "zl", "zu" (L1) and "Zl", "Zu" (L2) the penalties (ns,) of the
         soft constraints' lower and upper slacks."""
 
-    def set_constraint(self, stage: int, field: str, value: np.ndarray) -> None:
+    def set_constraint(self, stage: int, field: str, value: FloatArray) -> None:
         """A bound vector: "lbu"/"ubu" (nu,), "lbx"/"ubx" (the bounded states'),
         "lg"/"ug" of C x + D u (ng,), "lh"/"uh" of the nonlinear h (nh,)."""
 
-    def set_matrix(self, stage: int, field: str, value: np.ndarray) -> None:
+    def set_matrix(self, stage: int, field: str, value: FloatArray) -> None:
         """A constraint matrix of lg <= C x + D u <= ug: "C" (ng, nx), "D" (ng, nu)."""
 
-    def set_params(self, stage: int, p: np.ndarray) -> None:
+    def set_params(self, stage: int, p: FloatArray) -> None:
         """Stage ``stage``'s parameters (np,), packed by the channel's ParamLayout."""
 
-    def set_x0(self, x0: np.ndarray) -> None:
+    def set_x0(self, x0: FloatArray) -> None:
         """The measured initial state (nx,): stage 0's state is fixed to it."""
 
-    def set_iterate(self, X: np.ndarray, U: np.ndarray) -> None:
+    def set_iterate(self, X: FloatArray, U: FloatArray) -> None:
         """Initial guess: X (N+1, nx), U (N, nu)."""
 
     def solve(self) -> SolveStatus:
         """One solve from the current data and iterate (acados: one SQP-RTI iteration;
         IPOPT: to convergence)."""
 
-    def get_iterate(self) -> tuple[np.ndarray, np.ndarray]:
+    def get_iterate(self) -> tuple[FloatArray, FloatArray]:
         """The current iterate (X (N+1, nx), U (N, nu)), copies."""
 
-    def get_u0(self) -> np.ndarray:
+    def get_u0(self) -> FloatArray:
         """The first input (nu,): tau0 (N m, body) or F (N)."""
 
-    def terminal_slack(self) -> np.ndarray:
+    def terminal_slack(self) -> FloatArray:
         """Upper slacks of the terminal soft constraints (0 where they hold exactly),
         ordered: state bounds, linear, nonlinear."""
 
     def reset_memory(self) -> None:
         """Forget the iterate and the warm start (after a failed solve); the data set
         stays."""
+
+
+class BackendFactory(Protocol):
+    """What builds a :class:`ChannelBackend`: a backend's class, called as
+    ``cls(channel OCP, horizon in stages, tag)`` (``tag``: the shape's name in the
+    solver cache). The controller's ``BACKENDS`` table maps names to these."""
+
+    def __call__(self, ch: ChannelOcp, horizon: int, tag: str, /) -> ChannelBackend: ...

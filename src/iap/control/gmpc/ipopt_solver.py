@@ -12,11 +12,18 @@ the problem identical by construction (benchmarks, tests). Not fast, not meant t
 
 from __future__ import annotations
 
+from typing import Any
+
 import casadi as ca
 import numpy as np
+import numpy.typing as npt
 
 from iap.control.gmpc.backend import SolveStatus
 from iap.control.gmpc.problem import ChannelOcp
+from iap.model.types import FloatArray
+
+# what _build returns: (the nlpsol Function, lbg, ubg, lbw, number of slacks)
+_Nlp = tuple[ca.Function, FloatArray, FloatArray, FloatArray, int]
 
 _INF = 1e3  # matches the inactive bounds the controller sets
 
@@ -54,48 +61,55 @@ class IpoptChannelSolver:
         self.name = f"ipopt_{ch.name}"
         self.build_time_s, self.built_now = 0.0, False
         self._tol = tol
-        self._data = [dict() for _ in range(horizon + 1)]
+        self._data: list[dict[str, FloatArray]] = [dict() for _ in range(horizon + 1)]
         self._params = [np.zeros(ch.p.shape[0]) for _ in range(horizon + 1)]
-        self._x0 = np.zeros(self.nx)
-        self._X = np.zeros((horizon + 1, self.nx))
-        self._U = np.zeros((horizon, self.nu))
+        self._x0: FloatArray = np.zeros(self.nx)
+        self._X: FloatArray = np.zeros((horizon + 1, self.nx))
+        self._U: FloatArray = np.zeros((horizon, self.nu))
         self._su_e = np.zeros(len(ch.bx_idx) + ch.ng_e + len(ch.h_e_soft))
-        self._solver = None
+        self._solver: _Nlp | None = None
+        self._terminal_slack_idx: list[int] = []
 
     # ---- the ChannelBackend calls ---------------------------------------------------
-    def set_params(self, stage: int, p) -> None:
+    def set_params(self, stage: int, p: npt.ArrayLike) -> None:
         self._params[stage] = np.array(p, dtype=float)  # an NLP parameter: no rebuild
 
-    def set_x0(self, x0) -> None:
+    def set_x0(self, x0: npt.ArrayLike) -> None:
         self._x0 = np.array(x0, dtype=float)
 
-    def set_constraint(self, stage: int, field: str, value) -> None:
+    def set_constraint(self, stage: int, field: str, value: npt.ArrayLike) -> None:
         self._data[stage][field] = np.array(value, dtype=float)
         self._solver = None  # baked into the NLP: rebuild on the next solve
 
     set_matrix = set_cost = set_constraint  # every one is NLP data
 
-    def set_iterate(self, X, U) -> None:
+    def set_iterate(self, X: npt.ArrayLike, U: npt.ArrayLike) -> None:
         self._X, self._U = np.array(X, dtype=float), np.array(U, dtype=float)
 
     def reset_memory(self) -> None:
         pass
 
-    def get_iterate(self):
+    def get_iterate(self) -> tuple[FloatArray, FloatArray]:
         return self._X.copy(), self._U.copy()
 
-    def get_u0(self) -> np.ndarray:
-        return self._U[0].copy()
+    def get_u0(self) -> FloatArray:
+        u0: FloatArray = self._U[0].copy()
+        return u0
 
-    def terminal_slack(self) -> np.ndarray:
+    def terminal_slack(self) -> FloatArray:
         return self._su_e.copy()
 
     # ---- the NLP -------------------------------------------------------------------
-    def _soft_terms(self, stage: int, x, u, p):
+    def _soft_terms(
+        self, stage: int, x: ca.MX, u: ca.MX | None, p: ca.MX
+    ) -> tuple[list[Any], list[float], list[float], list[bool]]:
         """(expressions, lower, upper, soft flags) of every constraint at a stage."""
         ch, d = self.ch, self._data[stage]
         terminal = stage == self.N
-        exprs, lo, hi, soft = [], [], [], []
+        exprs: list[Any] = []
+        lo: list[float] = []
+        hi: list[float] = []
+        soft: list[bool] = []
         if stage > 0 and ch.bx_idx:
             for j, idx in enumerate(ch.bx_idx):
                 exprs.append(x[idx])
@@ -107,6 +121,7 @@ class IpoptChannelSolver:
             C = d.get("C", np.zeros((ng, self.nx)))
             g = ca.mtimes(ca.DM(C), x)
             if not terminal:
+                assert u is not None  # every stage before N has an input
                 g = g + ca.mtimes(ca.DM(d.get("D", np.zeros((ng, self.nu)))), u)
             n_soft = ch.ng_e if terminal else ch.ng_soft
             for j in range(ng):
@@ -114,7 +129,14 @@ class IpoptChannelSolver:
                 lo.append(d.get("lg", -_INF * np.ones(ng))[j])
                 hi.append(d.get("ug", _INF * np.ones(ng))[j])
                 soft.append(j < n_soft)
-        h = ch.fn("h_e")(x, p) if terminal else (ch.fn("h")(x, u, p) if ch.h.shape[0] else None)
+        h: ca.MX | None
+        if terminal:
+            h = ch.fn("h_e")(x, p)
+        elif ch.h.shape[0]:
+            assert u is not None
+            h = ch.fn("h")(x, u, p)
+        else:
+            h = None
         if h is not None:
             nh = h.shape[0]
             soft_idx = ch.h_e_soft if terminal else ch.h_soft
@@ -125,7 +147,7 @@ class IpoptChannelSolver:
                 soft.append(j in soft_idx)
         return exprs, lo, hi, soft
 
-    def _build(self):
+    def _build(self) -> _Nlp:
         ch, N, nx, nu = self.ch, self.N, self.nx, self.nu
         X = ca.MX.sym("X", nx, N + 1)
         U = ca.MX.sym("U", nu, N)
@@ -133,9 +155,14 @@ class IpoptChannelSolver:
         X0 = ca.MX.sym("x0", nx)
         P = ca.MX.sym("P", npar, N + 1)
         f, yf, yef = ch.fn("x_next"), ch.fn("y"), ch.fn("y_e")
-        J = 0
-        g, lbg, ubg = [X[:, 0] - X0], [np.zeros(nx)], [np.zeros(nx)]
-        slacks, slack_cost, self._terminal_slack_idx = [], 0, []
+        J: Any = 0
+        g: list[Any] = [X[:, 0] - X0]
+        # bounds of g: arrays and one-entry lists, flattened together below
+        lbg: list[npt.ArrayLike] = [np.zeros(nx)]
+        ubg: list[npt.ArrayLike] = [np.zeros(nx)]
+        slacks: list[ca.MX] = []
+        slack_cost: Any = 0
+        self._terminal_slack_idx = []
         for i in range(N + 1):
             x, p = X[:, i], P[:, i]
             d = self._data[i]
@@ -149,11 +176,12 @@ class IpoptChannelSolver:
                 g.append(u)
                 lbg.append(d.get("lbu", -_INF * np.ones(nu)))
                 ubg.append(d.get("ubu", _INF * np.ones(nu)))
+                u_i: ca.MX | None = u
             else:
-                u = None
+                u_i = None
                 y = yef(x, p)
                 J += 0.5 * ca.mtimes([y.T, ca.DM(d["W"]), y])
-            exprs, lo, hi, soft = self._soft_terms(i, x, u, p)
+            exprs, lo, hi, soft = self._soft_terms(i, x, u_i, p)
             k_soft = 0
             for e, lo_j, hi_j, s_j in zip(exprs, lo, hi, soft, strict=True):
                 if not s_j:
@@ -179,7 +207,7 @@ class IpoptChannelSolver:
         S = ca.vertcat(*slacks) if slacks else ca.MX(0, 1)
         w = ca.vertcat(ca.vec(X), ca.vec(U), S)
         nlp = {"x": w, "f": J + slack_cost, "g": ca.vertcat(*g), "p": ca.vertcat(X0, ca.vec(P))}
-        opts = {
+        opts: dict[str, Any] = {
             "ipopt.print_level": 0,
             "print_time": 0,
             "ipopt.tol": self._tol,

@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
+
+from iap.model.types import FloatArray
 
 
 @dataclass
@@ -28,15 +33,15 @@ class ParamLayout:
             i += s
         return out
 
-    def split(self, p) -> dict:
+    def split(self, p: Any) -> dict[str, Any]:
         """Split a flat vector or CasADi symbol into its named blocks."""
         return {name: p[sl] for name, sl in self.slices().items()}
 
-    def template(self, **fixed) -> ParamTemplate:
+    def template(self, **fixed: npt.ArrayLike) -> ParamTemplate:
         """A packer with the ``fixed`` blocks filled once (see :class:`ParamTemplate`)."""
         return ParamTemplate(self, fixed)
 
-    def pack(self, **values) -> np.ndarray:
+    def pack(self, **values: npt.ArrayLike) -> FloatArray:
         """The flat vector from named values (each flattened row-major); all required."""
         out = np.empty(self.size)
         sl = self.slices()
@@ -56,7 +61,7 @@ class ParamTemplate:
     copy (what the controller calls per stage and step: the same vector as
     ``ParamLayout.pack`` with all blocks, for a fraction of the time)."""
 
-    def __init__(self, layout: ParamLayout, fixed: dict):
+    def __init__(self, layout: ParamLayout, fixed: Mapping[str, npt.ArrayLike]):
         self._slices = layout.slices()
         unknown = set(fixed) - set(self._slices)
         if unknown:
@@ -67,9 +72,9 @@ class ParamTemplate:
 
     def _size(self, name: str) -> int:
         s = self._slices[name]
-        return s.stop - s.start
+        return int(s.stop - s.start)
 
-    def pack(self, **values) -> np.ndarray:
+    def pack(self, **values: npt.ArrayLike) -> FloatArray:
         """Every block not fixed, by name (flattened row-major); all required."""
         if values.keys() != self._free_set:
             raise KeyError(f"expected the parameter blocks {self.free}, got {sorted(values)}")

@@ -15,13 +15,15 @@ from __future__ import annotations
 import functools
 
 import numpy as np
+import numpy.typing as npt
 from scipy.spatial import HalfspaceIntersection
 
 from iap.model.producible_set import fibonacci_sphere
+from iap.model.types import FloatArray
 
 
 @functools.cache
-def _ball_facets(n: int) -> tuple[np.ndarray, float, np.ndarray]:
+def _ball_facets(n: int) -> tuple[FloatArray, float, FloatArray]:
     """Normals, the inscribed bound for radius 1, and the unit direction of a vertex."""
     normals = fibonacci_sphere(n)
     hs = HalfspaceIntersection(np.hstack([normals, -np.ones((n, 1))]), np.zeros(3))
@@ -30,7 +32,7 @@ def _ball_facets(n: int) -> tuple[np.ndarray, float, np.ndarray]:
     return normals, 1.0 / radii[k], hs.intersections[k] / radii[k]
 
 
-def _rotation_taking(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def _rotation_taking(a: FloatArray, b: FloatArray) -> FloatArray:
     """The least rotation taking unit vector a to unit vector b."""
     v = np.cross(a, b)
     c = float(a @ b)
@@ -39,12 +41,16 @@ def _rotation_taking(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         if np.linalg.norm(axis) < 1e-6:
             axis = np.cross(a, [0.0, 1.0, 0.0])
         axis /= np.linalg.norm(axis)
-        return 2 * np.outer(axis, axis) - np.eye(3)
+        out: FloatArray = 2 * np.outer(axis, axis) - np.eye(3)
+        return out
     V = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-    return np.eye(3) + V + V @ V / (1 + c)
+    rot: FloatArray = np.eye(3) + V + V @ V / (1 + c)
+    return rot
 
 
-def ball_polytope(n: int, radius: float, vertex_along: np.ndarray | None = None):
+def ball_polytope(
+    n: int, radius: float, vertex_along: npt.ArrayLike | None = None
+) -> tuple[FloatArray, FloatArray]:
     """(normals (n, 3), bounds (n,)): {x : normals x <= bounds} lies inside the ball.
 
     ``vertex_along``: a direction where the polytope reaches the full radius.
@@ -56,7 +62,9 @@ def ball_polytope(n: int, radius: float, vertex_along: np.ndarray | None = None)
     return normals, np.full(n, radius * scale)
 
 
-def disc_polygon(n: int, radius: float, vertex_angle_rad: float = 0.0):
+def disc_polygon(
+    n: int, radius: float, vertex_angle_rad: float = 0.0
+) -> tuple[FloatArray, FloatArray]:
     """(normals (n, 2), bounds (n,)): the regular n-gon inscribed in the disc, with a
     vertex at ``vertex_angle_rad``."""
     angles = vertex_angle_rad + np.pi / n + 2 * np.pi * np.arange(n) / n

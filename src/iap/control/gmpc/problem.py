@@ -54,11 +54,16 @@ outweighing the state constraints.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
 
 from iap.control.gmpc.layout import ParamLayout
+from iap.model.types import FloatArray
+
+if TYPE_CHECKING:
+    from iap.control.gmpc.settings import GmpcWeights
 
 NX_ROT, NU_ROT, NX_TRANS, NU_TRANS = 12, 3, 6, 3
 NX_TRANS_LAG = 9  # (p0, v0, F_a): with the actuator lag
@@ -68,28 +73,28 @@ N_TORQUE_FACETS, N_SPEED_FACETS, N_FORCE_SIDES = 42, 32, 16
 TILT_STATE_INDEX = 8  # R0[2, 2] = e3^T R0 e3 in the row-major state
 
 
-def hat_sx(v):
+def hat_sx(v: ca.SX) -> ca.SX:
     return ca.vertcat(
         ca.horzcat(0, -v[2], v[1]), ca.horzcat(v[2], 0, -v[0]), ca.horzcat(-v[1], v[0], 0)
     )
 
 
-def vee_sx(M):
+def vee_sx(M: ca.SX) -> ca.SX:
     return ca.vertcat(M[2, 1], M[0, 2], M[1, 0])
 
 
-def cayley_sx(phi):
+def cayley_sx(phi: ca.SX) -> ca.SX:
     """cay(phi) = I + 4/(4 + |phi|^2) (phi^ + phi^2/2), exactly in SO(3)."""
     P = hat_sx(phi)
     return ca.SX.eye(3) + (4.0 / (4.0 + ca.dot(phi, phi))) * (P + ca.mtimes(P, P) / 2.0)
 
 
-def rot_from_state(x):
+def rot_from_state(x: ca.SX) -> ca.SX:
     """R0 from the first 9 state entries (row-major)."""
     return ca.reshape(x[0:9], 3, 3).T
 
 
-def row_major(M):
+def row_major(M: ca.SX) -> ca.SX:
     return ca.reshape(M.T, 9, 1)
 
 
@@ -121,7 +126,7 @@ class ChannelOcp:
     ng_soft: int = 0
     ng_e: int = 0
     # numerical functions built lazily
-    _fns: dict = field(default_factory=dict)
+    _fns: dict[str, ca.Function] = field(default_factory=dict)
 
     def fn(self, name: str) -> ca.Function:
         """CasADi Function of (x, u, p) for 'x_next', 'y', 'h'; (x, p) for 'y_e', 'h_e'."""
@@ -179,7 +184,7 @@ def rotational_ocp(disturbance: bool = True, lag: bool = True) -> ChannelOcp:
     else:
         applied = [u, u, u]
 
-    def wdot(wv, tau_a):
+    def wdot(wv: ca.SX, tau_a: ca.SX) -> ca.SX:
         return ca.mtimes(M_inv, tau_a + d_tau - ca.cross(wv, ca.mtimes(M, wv)))
 
     k_1 = wdot(w, applied[0])
@@ -328,7 +333,7 @@ def translational_ocp(
     )
 
 
-def rotational_weights(w, dt: float, c_r: float) -> tuple[np.ndarray, np.ndarray]:
+def rotational_weights(w: GmpcWeights, dt: float, c_r: float) -> tuple[FloatArray, FloatArray]:
     """W (stage, includes dt) and W_e for the residuals of :func:`rotational_ocp`."""
     stage = np.concatenate(
         [np.full(9, w.q_attitude / 2), np.full(3, w.q11), np.full(3, w.q12), np.full(3, w.r1)]
@@ -338,8 +343,8 @@ def rotational_weights(w, dt: float, c_r: float) -> tuple[np.ndarray, np.ndarray
 
 
 def translational_weights(
-    w, dt: float, c_t: float, rate_weight: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    w: GmpcWeights, dt: float, c_t: float, rate_weight: float
+) -> tuple[FloatArray, FloatArray, FloatArray]:
     """W of stage 0, W of stages 1..N-1 (both include dt) and W_e for the residuals of
     :func:`translational_ocp`; ``rate_weight`` (1/N^2) acts on stage 0 only."""
     stage = np.concatenate([np.full(3, w.q21), np.full(3, w.q22), np.full(3, w.r21)])
