@@ -24,8 +24,11 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections.abc import Callable, Mapping, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import numpy.typing as npt
 
 from iap.control.actuator_lag import identify_actuator_lag
 from iap.control.base import (
@@ -37,7 +40,7 @@ from iap.control.base import (
 from iap.control.disturbance_observer import WrenchEstimator
 from iap.control.geometric import terminal_wrench
 from iap.control.gmpc.acados_solver import H_LOWER, FailoverChannelSolver
-from iap.control.gmpc.backend import ChannelBackend, SolveStatus, StepStatus
+from iap.control.gmpc.backend import BackendFactory, ChannelBackend, SolveStatus, StepStatus
 from iap.control.gmpc.ipopt_solver import IpoptChannelSolver
 from iap.control.gmpc.plan import PlanLimits, terminal_sets
 from iap.control.gmpc.polytope import ball_polytope, disc_polygon
@@ -51,50 +54,62 @@ from iap.control.gmpc.problem import (
     translational_ocp,
     translational_weights,
 )
+from iap.control.gmpc.settings import geometric_gains, gmpc_settings, outer_rate_hz
+from iap.control.gmpc.terminal import TerminalSet
 from iap.control.solver_stats import solve_time_stats
 from iap.model.platform import PlatformModel
+from iap.model.types import FloatArray
 from iap.model.wrench_set import WrenchBounds
 from iap.reference import Reference, ReferenceSource
 from iap.so3 import E3
+
+if TYPE_CHECKING:
+    from iap.control.gmpc.reconfigure import CacheKey, Reconfigured
+    from iap.scenario.schema import Scenario
 
 SLACK_TOL = 1e-6  # a terminal slack below this counts as "held exactly"
 FALLBACK_NONE, FALLBACK_SHIFTED, FALLBACK_TERMINAL_LAW = 0, 1, 2
 ALIGN_TOLERANCE_DEG = 3.0  # re-align the polytopes when the travel direction turns more
 
+# the last good step: (t s, X_rot, U_rot, X_trans, U_trans)
+_Solution = tuple[float, FloatArray, FloatArray, FloatArray, FloatArray]
 
-def _interp_rows(A: np.ndarray, s: float) -> np.ndarray:
+
+def _interp_rows(A: FloatArray, s: float) -> FloatArray:
     """Rows of A sampled at fractional indices i + s (clamped to the last row)."""
     idx = np.arange(A.shape[0]) + s
     lo = np.clip(np.floor(idx).astype(int), 0, A.shape[0] - 1)
     hi = np.clip(lo + 1, 0, A.shape[0] - 1)
     f = (idx - np.floor(idx))[:, None]
-    out = (1 - f) * A[lo] + f * A[hi]
+    out: FloatArray = (1 - f) * A[lo] + f * A[hi]
     out[idx >= A.shape[0] - 1] = A[-1]
     return out
 
 
 class GmpcController(OuterController):
     kind = "gmpc"
+    # the reference already in the solvers (see _reference_unchanged); None: send it
+    _last_ref_key: tuple[bytes, ...] | None
 
     def __init__(
         self,
         model: PlatformModel,
         bounds: WrenchBounds,
-        scenario,
+        scenario: Scenario,
         target: ReferenceSource,
         backend: str = "acados",
-    ):
+    ) -> None:
         """``target``: the scenario's target as the loop built it (the terminal sets are
         made for it; each step's reference comes with ``compute``). ``backend``:
         "acados" (real time) or "ipopt" (the same problem solved to convergence at
         every step: the reference for benchmarks and tests)."""
         self.model, self.bounds, self.scenario = model, bounds, scenario
         self.target = target
-        cfg = self.cfg = scenario.controller.gmpc
-        self.gains = scenario.controller.geometric
+        cfg = self.cfg = gmpc_settings(scenario)
+        self.gains = geometric_gains(scenario)
         lim = scenario.limits
         self.N, self.dt = cfg.horizon_steps, cfg.step_s
-        self.period_s = 1.0 / scenario.controller.rate_hz
+        self.period_s = 1.0 / outer_rate_hz(scenario)
         self.budget_s = cfg.time_budget_s or self.period_s
         self.m = model.mass_total_kg
         self.g = model.gravity_mps2
@@ -119,7 +134,9 @@ class GmpcController(OuterController):
         self._rows = self._row_layout()
         self._use_terminal_sets(*terminal_sets(scenario, model, self.plan, target))
         t0 = time.perf_counter()
-        solver_cls = FailoverChannelSolver if backend == "acados" else IpoptChannelSolver
+        solver_cls: BackendFactory = (
+            FailoverChannelSolver if backend == "acados" else IpoptChannelSolver
+        )
         self.backend = backend
         self.rot: ChannelBackend = solver_cls(self.rot_ocp, self.N, f"rot|lag{int(self.with_lag)}")
         self.trans: ChannelBackend = solver_cls(
@@ -128,10 +145,11 @@ class GmpcController(OuterController):
             f"trans|{self.frame}|{len(self.plan.obstacles)}|{self.n_w}|lag{int(self.with_lag)}",
         )
         self.setup_time_s = time.perf_counter() - t0
-        self._reconfig_cache: dict = {}  # excluded set -> Reconfigured (reconfigure)
+        # excluded set -> Reconfigured (reconfigure)
+        self._reconfig_cache: dict[CacheKey, Reconfigured] = {}
         # what reconfigure() returns to when every sub-UAV flies again
         self._plan_full = (self.plan, self.terminal_r, self.terminal_t, self.bounds)
-        self._reconfigurations: list[dict] = []
+        self._reconfigurations: list[dict[str, Any]] = []
         self._reconfig_times_s: list[float] = []  # wall clock, apart (replays skip it)
         self._configure()
         self.reset()
@@ -147,14 +165,17 @@ class GmpcController(OuterController):
             ("sides", N_FORCE_SIDES if self.frame == "world" else 0),
             ("producible", self.n_w),
         ]
-        out, i = {}, 0
+        out: dict[str, slice] = {}
+        i = 0
         for name, n in sizes:
             out[name] = slice(i, i + n)
             i += n
         assert i == self.trans_ocp.ng
         return out
 
-    def _rot_rows(self, normals: np.ndarray, bounds: np.ndarray):
+    def _rot_rows(
+        self, normals: FloatArray, bounds: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """(C, D, ug) of the rotational rows: the command in U's torque polytope; with
         the lag model also the applied torque tau_a (state 12-14) in it and the
         command's lead |tau - tau_a|_inf <= torque_lead_max_nm."""
@@ -174,11 +195,11 @@ class GmpcController(OuterController):
         """The lag model's applied torque, scaled into U's torque polytope if it left
         it (a model state: then holding tau = tau_a keeps every row feasible)."""
         normals, bounds = self._tau_polytope
-        T_a = self.estimator.T_a
+        T_a: FloatArray = self.estimator.T_a
         worst = float(np.max(normals @ T_a / bounds))
         return T_a / worst if worst > 1.0 else T_a
 
-    def _use_terminal_sets(self, terminal_r, terminal_t) -> None:
+    def _use_terminal_sets(self, terminal_r: TerminalSet, terminal_t: TerminalSet) -> None:
         self.terminal_r, self.terminal_t = terminal_r, terminal_t
         self.eps_t = max(terminal_t.level, 1e-9)
         self.eps_r = max(terminal_r.level, 1e-9)
@@ -187,7 +208,8 @@ class GmpcController(OuterController):
         """Weights, bounds, polytopes and slack penalties (fixed during a run)."""
         self._configure_rot()
         self._configure_trans()
-        self._alignment = None  # the polytopes are turned afresh on the next step
+        # the polytopes are turned afresh on the next step
+        self._alignment: FloatArray | None = None
         self._fixed_parameters()
 
     def _configure_rot(self) -> None:
@@ -264,7 +286,7 @@ class GmpcController(OuterController):
         obstacles), packed once into each channel's template."""
         cfg, dt = self.cfg, self.dt
         Fh, Fz = self.plan.force_h_n, self.plan.force_z_n
-        self._fixed_rot = dict(
+        self._fixed_rot: dict[str, npt.ArrayLike] = dict(
             M=self.M,
             M_inv=np.linalg.inv(self.M),
             dt=dt,
@@ -272,7 +294,7 @@ class GmpcController(OuterController):
             h11=cfg.weights.h11,
             eps_r=self.eps_r,
         )
-        self._fixed_trans = dict(
+        self._fixed_trans: dict[str, npt.ArrayLike] = dict(
             m=self.m,
             g=self.g,
             dt=dt,
@@ -320,6 +342,7 @@ class GmpcController(OuterController):
             D[rows["sides"], 0:2] = f_normals
             ug[rows["sides"]] = f_bounds
         if self.n_w:
+            assert self.plan.producible is not None  # n_w rows: W_in is there
             ug[rows["producible"]] = self.plan.producible.force_bounds
         if self.with_lag:  # -(F - F_a) <= lead and (F - F_a) <= lead, per axis
             eye = np.eye(3)
@@ -342,6 +365,7 @@ class GmpcController(OuterController):
 
     def _set_producible_rows(self, X_rot_plan: np.ndarray) -> None:
         """Stage k's force rows A_F R_k^T (world F -> body facets), R_k planned."""
+        assert self.plan.producible is not None  # called only with n_w rows
         A = self.plan.producible.force_normals
         D = self._D_trans.copy()
         for i in range(self.N):
@@ -350,7 +374,12 @@ class GmpcController(OuterController):
             self.trans.set_matrix(i, "D", D)
 
     # ---- reconfiguration after a failed sub-UAV (iap.faults; docs/faults.md) ------------
-    def reconfigure(self, active_mask, fixed_thrust_n=None, cone_margin_rad=0.0) -> dict:
+    def reconfigure(
+        self,
+        active_mask: npt.ArrayLike,
+        fixed_thrust_n: Mapping[int, float] | None = None,
+        cone_margin_rad: float = 0.0,
+    ) -> dict[str, Any]:
         """Plan for the active sub-UAVs only (``active_mask`` (n,) bool; the others push
         nothing, or their stuck thrust ``fixed_thrust_n`` {index: N} along the MP's -z):
         new producible-set facet rows, U's torque bound shrunk to what they can make,
@@ -365,6 +394,7 @@ class GmpcController(OuterController):
         plan0, tr0, tt0, bounds0 = self._plan_full
         key = cache_key(excluded, fixed_thrust_n, cone_margin_rad)
         cached = key in self._reconfig_cache
+        info: dict[str, Any]
         if not excluded:
             self.plan = plan0
             self._use_terminal_sets(tr0, tt0)
@@ -394,7 +424,9 @@ class GmpcController(OuterController):
         self._reconfig_times_s.append(elapsed)
         return info | {"elapsed_s": elapsed}
 
-    def precompute_reconfigurations(self, can_exclude, cone_margin_rad=0.0) -> float:
+    def precompute_reconfigurations(
+        self, can_exclude: Callable[[int], bool], cone_margin_rad: float = 0.0
+    ) -> float:
         """Compute every single-failure configuration (lost motor) ahead, as a flight
         computer would; ``can_exclude(i)``: the allocation keeps rank 6 without i.
         Returns the time it took (s)."""
@@ -420,7 +452,7 @@ class GmpcController(OuterController):
     def reset(self, trim: HoverTrim | None = None) -> None:
         """``trim``: the wrench that held the platform before t = 0; the lag states and
         the disturbance estimate start converged to it (WrenchEstimator.reset)."""
-        self._prev = None  # (t, X_rot, U_rot, X_trans, U_trans)
+        self._prev: _Solution | None = None  # (t, X_rot, U_rot, X_trans, U_trans)
         self._last_ref_key = None
         self._solve_times: list[float] = []
         self._fallbacks = {FALLBACK_SHIFTED: 0, FALLBACK_TERMINAL_LAW: 0}
@@ -433,8 +465,8 @@ class GmpcController(OuterController):
         self.estimator.reset(trim)
         self._F_prev = self.estimator.F_a.copy()
 
-    def _trans_params(self, r: Reference, R_body: np.ndarray | None = None) -> np.ndarray:
-        extra = {} if R_body is None else {"R_body": R_body}
+    def _trans_params(self, r: Reference, R_body: FloatArray | None = None) -> FloatArray:
+        extra: dict[str, FloatArray] = {} if R_body is None else {"R_body": R_body}
         if self.with_lag:
             extra["d_F"] = self.estimator.d_F
         return self._trans_params_base.pack(
@@ -457,13 +489,17 @@ class GmpcController(OuterController):
         for i, r in enumerate(refs):
             self.rot.set_params(i, self._rot_params.pack(R_ref=r.R, w_ref=r.w_radps, d_tau=d_tau))
 
-    def _set_trans_params(self, refs: list[Reference], X_rot_plan=None) -> None:
+    def _set_trans_params(
+        self, refs: list[Reference], X_rot_plan: FloatArray | None = None
+    ) -> None:
         """Every stage; with U in the body frame, the planned attitude goes along."""
         for i, r in enumerate(refs):
             R_body = None if X_rot_plan is None else X_rot_plan[i, 0:9]
             self.trans.set_params(i, self._trans_params(r, R_body))
 
-    def _initial_guess(self, x_rot, x_trans):
+    def _initial_guess(
+        self, x_rot: FloatArray, x_trans: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         N = self.N
         X_rot = np.tile(x_rot, (N + 1, 1))
         U_rot = np.zeros((N, 3))
@@ -471,7 +507,7 @@ class GmpcController(OuterController):
         U_trans = np.tile(-self.m * self.g * E3, (N, 1))
         return X_rot, U_rot, X_trans, U_trans
 
-    def _terminal_law(self, state: PlatformState, ref: Reference) -> np.ndarray:
+    def _terminal_law(self, state: PlatformState, ref: Reference) -> FloatArray:
         est = self.estimator
         return terminal_wrench(
             state, ref, self.model, self.gains, self.plan.speed_mps, (est.d_F, est.d_T)
@@ -514,7 +550,7 @@ class GmpcController(OuterController):
         }
         return ControlOutput(u_out, u, info)
 
-    def _measured_states(self, state: PlatformState) -> tuple[np.ndarray, np.ndarray]:
+    def _measured_states(self, state: PlatformState) -> tuple[FloatArray, FloatArray]:
         """The channels' initial states: (R row-major, w rad/s[, tau_a N m]) and
         (p m, v m/s[, F_a N]); the lag states are the estimator's (updated first)."""
         x_rot = np.concatenate([state.R.ravel(), state.w_radps])
@@ -524,12 +560,20 @@ class GmpcController(OuterController):
             x_trans = np.concatenate([x_trans, self.estimator.F_a])
         return x_rot, x_trans
 
-    def _shifted_guess(self, t: float) -> tuple[np.ndarray, ...]:
+    def _shifted_guess(self, t: float) -> tuple[FloatArray, ...]:
         """The previous solution shifted by the time since it was computed (step 2)."""
+        assert self._prev is not None  # every step after the first
         s = (t - self._prev[0]) / self.dt
         return tuple(_interp_rows(A, s) for A in self._prev[1:])
 
-    def _load_step(self, guess, x_rot, x_trans, refs: list[Reference], p_m) -> None:
+    def _load_step(
+        self,
+        guess: Sequence[FloatArray],
+        x_rot: FloatArray,
+        x_trans: FloatArray,
+        refs: list[Reference],
+        p_m: FloatArray,
+    ) -> None:
         """This step's data: the warm start, the measured states, the parameters that
         changed, the polytopes turned toward the horizon's last reference."""
         self.rot.set_iterate(guess[0], guess[1])
@@ -547,7 +591,9 @@ class GmpcController(OuterController):
                 self._set_trans_params(refs)
         self._align_polytopes(refs[-1].p_m - p_m)
 
-    def _solve_channels(self, R: np.ndarray, refs: list[Reference], first: bool):
+    def _solve_channels(
+        self, R: FloatArray, refs: list[Reference], first: bool
+    ) -> tuple[StepStatus, FloatArray, FloatArray]:
         """Step 3: the rotational channel, then the translational one with the attitude
         just planned where it needs it. Returns (StepStatus, X_rot, U_rot)."""
         iters = self.cfg.first_step_sqp_iterations if first else self.cfg.iterations_per_step
@@ -580,7 +626,14 @@ class GmpcController(OuterController):
             u_prev = u
         return status
 
-    def _failure_reason(self, status: StepStatus, tau, F_world, elapsed_s, first) -> str | None:
+    def _failure_reason(
+        self,
+        status: StepStatus,
+        tau: FloatArray,
+        F_world: FloatArray,
+        elapsed_s: float,
+        first: bool,
+    ) -> str | None:
         """Why this step's solution is not used ("status", "nan", "timeout"), or None.
         A solve over its time budget is counted; it fails only when enforced."""
         if not status.usable:
@@ -593,7 +646,7 @@ class GmpcController(OuterController):
                 return "timeout"
         return None
 
-    def _apply(self, u: np.ndarray, R: np.ndarray) -> np.ndarray:
+    def _apply(self, u: FloatArray, R: FloatArray) -> FloatArray:
         """u = (F0 N, tau0 N m), body, projected into U: the output, remembered as the
         applied command (F_prev of the force-rate cost, the estimator's input)."""
         u_out = self.bounds.project(u, R)
@@ -614,7 +667,7 @@ class GmpcController(OuterController):
                 self._first_exact_t = t
         return exact, slack
 
-    def _fallback(self, state: PlatformState, ref: Reference, t: float):
+    def _fallback(self, state: PlatformState, ref: Reference, t: float) -> tuple[FloatArray, int]:
         """The shifted previous solution while it lasts, else the terminal laws."""
         if self._prev is not None:
             t_prev, X_r, U_r, X_t, U_t = self._prev
@@ -638,7 +691,7 @@ class GmpcController(OuterController):
             self.rot.set_iterate(X_r, U_r)
             self.trans.set_iterate(X_t, U_t)
 
-    def stats(self) -> dict:
+    def stats(self) -> dict[str, Any]:
         out = solve_time_stats(
             self.rot.description,
             self._solve_times,

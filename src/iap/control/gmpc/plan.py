@@ -22,7 +22,9 @@ mass; the MP centre is |w_c| from it).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -33,6 +35,7 @@ from iap.control.gmpc.problem import (
     N_TORQUE_FACETS,
     rotational_ocp,
 )
+from iap.control.gmpc.settings import geometric_gains, gmpc_settings
 from iap.control.gmpc.terminal import (
     TerminalSet,
     rotational_terminal_set,
@@ -45,8 +48,13 @@ from iap.model.producible_set import (
     fibonacci_sphere,
     force_box_bound_n,
 )
-from iap.reference import ReferenceSource
+from iap.model.types import FloatArray
+from iap.reference import Reference, ReferenceSource
 from iap.so3 import tilt_rad
+
+if TYPE_CHECKING:
+    from iap.model.platform import PlatformModel
+    from iap.scenario.schema import Scenario
 
 TERMINAL_TORQUE_FACETS = 20  # circumscribed polytope of the terminal law's torque ball
 
@@ -57,15 +65,15 @@ class PlanLimits:
     force_h_n: float
     force_z_n: float
     torque_nm: float
-    obstacles: tuple[tuple[np.ndarray, float], ...]  # (centre, keep-out radius rho)
+    obstacles: tuple[tuple[FloatArray, float], ...]  # (centre, keep-out radius rho)
     producible: ProducibleSet | None = None  # W_in; None: U alone (producible_set off)
     producible_note: str = ""  # why there is no W_in, if there is none
     force_lead_n: float = math.inf  # |F_cmd - F_applied|_inf bound (with the lag model)
     lead_margin_n: float = 0.0  # U's force bounds shrink by this (the lead's arc effect)
 
     @classmethod
-    def from_scenario(cls, scenario, model) -> PlanLimits:
-        cfg, lim = scenario.controller.gmpc, scenario.limits
+    def from_scenario(cls, scenario: Scenario, model: PlatformModel) -> PlanLimits:
+        cfg, lim = gmpc_settings(scenario), scenario.limits
         grow = cfg.obstacle_margin_m + float(np.linalg.norm(model.com_in_mp_m))
         lead = cfg.force_lead_max_n if cfg.actuator_lag else math.inf
         margin = lead_margin_n(model, lead, lim.force_vertical_max_n)  # 0 without a lead
@@ -117,7 +125,7 @@ class PlanLimits:
         )
 
 
-def lead_margin_n(model, lead_n: float, force_vertical_max_n: float) -> float:
+def lead_margin_n(model: PlatformModel, lead_n: float, force_vertical_max_n: float) -> float:
     """Margin on U's force bounds for the sub-UAVs' arc while the applied force catches
     up with a command at most ``lead_n`` (per axis) ahead of it.
 
@@ -141,7 +149,7 @@ def producible_force_scale(
     hover_force_n: float,
     force_h_n: float,
     force_z_n: float,
-    attitudes: list[np.ndarray],
+    attitudes: Sequence[FloatArray],
     margin_rad: float,
     n_grid: int = 181,
 ) -> float:
@@ -174,7 +182,7 @@ def producible_force_scale(
 
 
 def terminal_sets(
-    scenario, model, plan: PlanLimits, target: ReferenceSource
+    scenario: Scenario, model: PlatformModel, plan: PlanLimits, target: ReferenceSource
 ) -> tuple[TerminalSet, TerminalSet]:
     """(Omega_r, Omega_t) for the scenario, inside the plan's polytopes (Props. 1-2),
     for the references ``target`` gives over the run (:func:`reference_samples`).
@@ -183,7 +191,7 @@ def terminal_sets(
     the reference and the torque small, and the translational set's force bounds are
     the share of U's that is producible there (:func:`terminal_force_scale`).
     """
-    cfg, lim, g = scenario.controller.gmpc, scenario.limits, scenario.controller.geometric
+    cfg, lim, g = gmpc_settings(scenario), scenario.limits, geometric_gains(scenario)
     refs = reference_samples(target, scenario.duration_s)
     acc = np.array([r.a_mps2 for r in refs])
     v_in, fh_in, tau_in = plan.inscribed()
@@ -224,15 +232,21 @@ def terminal_sets(
     return rot, trans
 
 
-def reference_samples(target: ReferenceSource, duration_s: float, n: int = 400) -> list:
+def reference_samples(target: ReferenceSource, duration_s: float, n: int = 400) -> list[Reference]:
     """References at n instants over [0, duration_s] (s), one for a constant target
     (what the terminal sets must hold for)."""
     if target.is_constant:
         return [target.at(0.0)]
-    return target.preview(0.0, np.linspace(0.0, duration_s, n))
+    return target.preview(0.0, list(np.linspace(0.0, duration_s, n)))
 
 
-def terminal_force_scale(scenario, model, plan: PlanLimits, ref_attitudes, rot) -> float:
+def terminal_force_scale(
+    scenario: Scenario,
+    model: PlatformModel,
+    plan: PlanLimits,
+    ref_attitudes: Sequence[FloatArray],
+    rot: TerminalSet,
+) -> float:
     """The share of U's force bounds the translational terminal set may use.
 
     On Omega_r the terminal law (10) needs little torque: at most r_T = tau_in +
@@ -251,8 +265,9 @@ def terminal_force_scale(scenario, model, plan: PlanLimits, ref_attitudes, rot) 
         normals,
         np.full(TERMINAL_TORQUE_FACETS, r_T),  # tangent planes: the polytope holds the ball
         force_box_bound_n(model.hover_thrust_total_n, plan.force_h_n, plan.force_z_n),
-        scenario.controller.gmpc.producible_force_facets,
+        gmpc_settings(scenario).producible_force_facets,
     )
+    attitudes: Sequence[FloatArray]
     if scenario.limits.force_frame == "body":
         attitudes, margin = [np.eye(3)], 0.0
     else:
@@ -268,7 +283,9 @@ def terminal_force_scale(scenario, model, plan: PlanLimits, ref_attitudes, rot) 
     )
 
 
-def plan_report(scenario, model, plan: PlanLimits, target: ReferenceSource) -> list[str]:
+def plan_report(
+    scenario: Scenario, model: PlatformModel, plan: PlanLimits, target: ReferenceSource
+) -> list[str]:
     """What `iap check` says about the plan set: how much of U is producible (also at
     ``target``'s attitude at t = 0), what the MPC plans with, and the identified lag."""
     from iap.control.actuator_lag import identify_actuator_lag

@@ -31,13 +31,16 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections.abc import Callable, Iterable, Mapping, Set
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from iap.control.gmpc.plan import PlanLimits, terminal_sets
 from iap.control.gmpc.polytope import ball_polytope
 from iap.control.gmpc.problem import N_TORQUE_FACETS
+from iap.control.gmpc.settings import gmpc_settings
 from iap.control.gmpc.terminal import TerminalSet
 from iap.errors import IapError
 from iap.model.active_set import reduced_model
@@ -48,6 +51,14 @@ from iap.model.producible_set import (
     force_box_bound_n,
     polytope_vertices,
 )
+from iap.reference import ReferenceSource
+
+if TYPE_CHECKING:
+    from iap.model.platform import PlatformModel
+    from iap.scenario.schema import Scenario
+
+#: A configuration's cache key: (excluded indices, stuck thrusts (index, N), cone margin)
+CacheKey = tuple[tuple[int, ...], tuple[tuple[int, float], ...], float]
 
 #: Share of the largest producible torque ball the plan takes after a failure: the
 #: rest keeps force authority at those torques (at 1 the force set shrinks to hover).
@@ -67,7 +78,7 @@ class Reconfigured:
     torque_max_share: float  # largest producible share of U's torque ball at hover (<= 2)
     elapsed_s: float
 
-    def describe(self) -> dict:
+    def describe(self) -> dict[str, Any]:
         return {
             "excluded_sub_uavs": [i + 1 for i in self.excluded],
             "stuck_thrust_n": {str(i + 1): T for i, T in self.fixed_thrust_n},
@@ -80,19 +91,23 @@ class Reconfigured:
         }
 
 
-def cache_key(excluded, fixed_thrust_n, cone_margin_rad: float = 0.0) -> tuple:
+def cache_key(
+    excluded: Iterable[int],
+    fixed_thrust_n: Mapping[int, float] | None,
+    cone_margin_rad: float = 0.0,
+) -> CacheKey:
     fixed = tuple(sorted((int(i), round(float(T), 3)) for i, T in (fixed_thrust_n or {}).items()))
     return tuple(sorted(int(i) for i in excluded)), fixed, round(float(cone_margin_rad), 9)
 
 
 def reconfigured_plan(
-    scenario,
-    target,
-    model,
+    scenario: Scenario,
+    target: ReferenceSource,
+    model: PlatformModel,
     plan: PlanLimits,
     n_force_rows: int,
-    excluded,
-    fixed_thrust_n=None,
+    excluded: Iterable[int],
+    fixed_thrust_n: Mapping[int, float] | None = None,
     cone_margin_rad: float = 0.0,
 ) -> Reconfigured:
     """The plan for the sub-UAVs not in ``excluded`` (see the module doc), kept
@@ -102,7 +117,7 @@ def reconfigured_plan(
     t0 = time.perf_counter()
     excluded_t, fixed_t, _ = cache_key(excluded, fixed_thrust_n)
     rest = reduced_model(model, excluded_t, dict(fixed_t), cone_margin_rad)
-    cfg = scenario.controller.gmpc
+    cfg = gmpc_settings(scenario)
     mg = model.hover_thrust_total_n
     tau = plan.torque_nm  # the full platform's: U's tau_m / thrust_gain_max
     tn, tb = ball_polytope(N_TORQUE_FACETS, tau)
@@ -147,19 +162,19 @@ def _padded(W: ProducibleSet, rows: int) -> ProducibleSet:
 
 
 def precompute(
-    scenario,
-    target,
-    model,
+    scenario: Scenario,
+    target: ReferenceSource,
+    model: PlatformModel,
     plan: PlanLimits,
     n_force_rows: int,
-    can_exclude,
-    cone_margin_rad=0.0,
-    skip=frozenset(),
-) -> dict:
+    can_exclude: Callable[[int], bool],
+    cone_margin_rad: float = 0.0,
+    skip: Set[CacheKey] = frozenset(),
+) -> dict[CacheKey, Reconfigured]:
     """The single-failure configurations (lost motors) for every sub-UAV whose loss
     keeps rank 6 (``can_exclude(i)``) and a plan set: {cache_key: Reconfigured}.
     ``skip``: cache keys already computed."""
-    out = {}
+    out: dict[CacheKey, Reconfigured] = {}
     for i in range(model.n):
         if not can_exclude(i) or cache_key([i], None, cone_margin_rad) in skip:
             continue

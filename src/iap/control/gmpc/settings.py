@@ -7,11 +7,15 @@ reads them, and the geometric gains of its terminal laws, from the scenario.
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
 from pydantic import Field, Strict
 
 from iap.fields import NonNegFloat, PositiveFloat, StrictBool, StrictModel
+
+if TYPE_CHECKING:
+    from iap.control.geometric import GeometricGains
+    from iap.scenario.schema import Scenario
 
 
 class GmpcWeights(StrictModel):
@@ -142,3 +146,29 @@ class GmpcConfig(StrictModel):
         Annotated[int, Strict(), Field(ge=1, le=50)],
         Field(description="SQP iterations per later step (1 = RTI) [-]"),
     ] = 1
+
+
+# The scenario's [controller] model is built at import from the registry
+# (iap.scenario.schema.ControllerConfig), so a type checker sees none of its tables:
+# gmpc reads it through these.
+
+
+def gmpc_settings(scenario: Scenario) -> GmpcConfig:
+    """``scenario.controller.gmpc``: the ``[controller.gmpc]`` table."""
+    controller: Any = scenario.controller
+    cfg: GmpcConfig = controller.gmpc
+    return cfg
+
+
+def geometric_gains(scenario: Scenario) -> GeometricGains:
+    """``scenario.controller.geometric``: the gains of gmpc's terminal laws."""
+    controller: Any = scenario.controller
+    gains: GeometricGains = controller.geometric
+    return gains
+
+
+def outer_rate_hz(scenario: Scenario) -> float:
+    """``scenario.controller.rate_hz``: the outer loop's rate (Hz)."""
+    controller: Any = scenario.controller
+    rate: float = controller.rate_hz
+    return rate

@@ -22,13 +22,21 @@ holds, in continuous time (the paper's condition) and for one zero-order-hold MP
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.linalg import eigh
 from scipy.spatial.transform import Rotation
 
 from iap.control.geometric import attitude_terminal_law
+from iap.model.types import FloatArray
+
+if TYPE_CHECKING:
+    import casadi as ca
+
+    from iap.control.gmpc.settings import GmpcWeights
 
 CERT_MARGIN = 1.25
 N_SAMPLES = 4000
@@ -67,7 +75,7 @@ class TerminalSet:
         )
 
 
-def _gen_eig_max(N: np.ndarray, D: np.ndarray) -> float:
+def _gen_eig_max(N: FloatArray, D: FloatArray) -> float:
     """Largest lambda with N - lambda D singular, D positive definite."""
     return float(eigh(N, D, eigvals_only=True).max())
 
@@ -77,7 +85,7 @@ def translational_terminal_set(
     g: float,
     k3: float,
     k4: float,
-    weights,
+    weights: GmpcWeights,
     dt: float,
     force_h_max_n: float,
     force_z_max_n: float,
@@ -114,7 +122,7 @@ def translational_terminal_set(
     }
     for j, d in enumerate(obstacle_distances_m):
         candidates[f"obstacle {j}"] = d / s_pos
-    limited_by = min(candidates, key=candidates.get)
+    limited_by = min(candidates, key=candidates.__getitem__)
     r = max(candidates[limited_by], 0.0)  # sqrt(2 eps)
     eps = 0.5 * r * r
 
@@ -147,7 +155,9 @@ def translational_terminal_set(
     )
 
 
-def _rot_sample(rng, n: int, eps: float, h11: float, boundary: bool):
+def _rot_sample(
+    rng: np.random.Generator, n: int, eps: float, h11: float, boundary: bool
+) -> tuple[FloatArray, FloatArray]:
     """Samples (phi, w_e) of {V_r <= eps}: 1 - cos|phi| = beta s eps, h11/2 |w_e|^2 = ..."""
     s = np.ones(n) if boundary else rng.uniform(0, 1, n) ** (1 / 3)
     beta = rng.uniform(0, 1, n)
@@ -161,8 +171,10 @@ def _rot_sample(rng, n: int, eps: float, h11: float, boundary: bool):
     return d1 * theta[:, None], w_e
 
 
-def _rot_states(phi, w_e, k1, w_ref):
-    R_e = Rotation.from_rotvec(phi).as_matrix()
+def _rot_states(
+    phi: FloatArray, w_e: FloatArray, k1: float, w_ref: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    R_e: FloatArray = Rotation.from_rotvec(phi).as_matrix()
     e_R = 0.5 * np.stack(
         [R_e[:, 2, 1] - R_e[:, 1, 2], R_e[:, 0, 2] - R_e[:, 2, 0], R_e[:, 1, 0] - R_e[:, 0, 1]],
         axis=1,
@@ -171,21 +183,29 @@ def _rot_states(phi, w_e, k1, w_ref):
     return R_e, e_R, w
 
 
-def _torques(R_e, w, M, k1, k2, w_ref, dw_ref):
+def _torques(
+    R_e: FloatArray,
+    w: FloatArray,
+    M: FloatArray,
+    k1: float,
+    k2: float,
+    w_ref: FloatArray,
+    dw_ref: FloatArray,
+) -> FloatArray:
     return attitude_terminal_law(R_e, w, np.eye(3), M, k1, k2, w_ref, dw_ref)
 
 
 def rotational_terminal_set(
-    M: np.ndarray,
+    M: FloatArray,
     k1: float,
     k2: float,
-    weights,
+    weights: GmpcWeights,
     dt: float,
     torque_max_nm: float,
     tilt_max_rad: float,
     ref_tilt_max_rad: float,
-    ref_rates: list[tuple[np.ndarray, np.ndarray]] | None = None,
-    x_next=None,
+    ref_rates: Sequence[tuple[FloatArray, FloatArray]] | None = None,
+    x_next: ca.Function | None = None,
     seed: int = 0,
 ) -> TerminalSet:
     """Omega_r of Proposition 1, by bisection on sampled torques, then certified.
@@ -265,7 +285,16 @@ def rotational_terminal_set(
     return TerminalSet("rotational", eps, c, limited_by, max_exc, max_dec, max_dec_d, n_samples=n)
 
 
-def _discrete_V_next(x_next, R_e, w, tau, M, k1, h11, dt) -> np.ndarray:
+def _discrete_V_next(
+    x_next: ca.Function,
+    R_e: FloatArray,
+    w: FloatArray,
+    tau: FloatArray,
+    M: FloatArray,
+    k1: float,
+    h11: float,
+    dt: float,
+) -> FloatArray:
     """V_r after one MPC step with tau held, reference R_d = I (attitudes are R_e)."""
     from iap.control.gmpc.problem import rotational_ocp
 
@@ -290,4 +319,5 @@ def _discrete_V_next(x_next, R_e, w, tau, M, k1, h11, dt) -> np.ndarray:
         [Rn[:, 2, 1] - Rn[:, 1, 2], Rn[:, 0, 2] - Rn[:, 2, 0], Rn[:, 1, 0] - Rn[:, 0, 1]], axis=1
     )
     w_e = wn + k1 * e_R
-    return 0.5 * (3 - np.trace(Rn, axis1=1, axis2=2)) + 0.5 * h11 * np.sum(w_e**2, 1)
+    V: FloatArray = 0.5 * (3 - np.trace(Rn, axis1=1, axis2=2)) + 0.5 * h11 * np.sum(w_e**2, 1)
+    return V
