@@ -57,6 +57,7 @@ from iap.control.gmpc.problem import (
 from iap.control.gmpc.settings import geometric_gains, gmpc_settings, outer_rate_hz
 from iap.control.gmpc.terminal import TerminalSet
 from iap.control.solver_stats import solve_time_stats
+from iap.errors import FieldError
 from iap.model.platform import PlatformModel
 from iap.model.types import FloatArray
 from iap.model.wrench_set import WrenchBounds
@@ -70,6 +71,13 @@ if TYPE_CHECKING:
 SLACK_TOL = 1e-6  # a terminal slack below this counts as "held exactly"
 FALLBACK_NONE, FALLBACK_SHIFTED, FALLBACK_TERMINAL_LAW = 0, 1, 2
 ALIGN_TOLERANCE_DEG = 3.0  # re-align the polytopes when the travel direction turns more
+
+#: The channel solvers by ``backend`` name: each class is a ChannelBackend built as
+#: ``cls(channel OCP, horizon, tag)``. Adding a backend: its class and one entry here.
+BACKENDS: dict[str, BackendFactory] = {
+    "acados": FailoverChannelSolver,  # real time
+    "ipopt": IpoptChannelSolver,  # the same problem solved to convergence (reference)
+}
 
 # the last good step: (t s, X_rot, U_rot, X_trans, U_trans)
 _Solution = tuple[float, FloatArray, FloatArray, FloatArray, FloatArray]
@@ -102,7 +110,9 @@ class GmpcController(OuterController):
         """``target``: the scenario's target as the loop built it (the terminal sets are
         made for it; each step's reference comes with ``compute``). ``backend``:
         "acados" (real time) or "ipopt" (the same problem solved to convergence at
-        every step: the reference for benchmarks and tests)."""
+        every step: the reference for benchmarks and tests); :data:`BACKENDS`."""
+        if backend not in BACKENDS:  # before the set-up's seconds of work
+            raise FieldError("backend", f"one of {', '.join(BACKENDS)}", backend)
         self.model, self.bounds, self.scenario = model, bounds, scenario
         self.target = target
         cfg = self.cfg = gmpc_settings(scenario)
@@ -134,9 +144,7 @@ class GmpcController(OuterController):
         self._rows = self._row_layout()
         self._use_terminal_sets(*terminal_sets(scenario, model, self.plan, target))
         t0 = time.perf_counter()
-        solver_cls: BackendFactory = (
-            FailoverChannelSolver if backend == "acados" else IpoptChannelSolver
-        )
+        solver_cls = BACKENDS[backend]
         self.backend = backend
         self.rot: ChannelBackend = solver_cls(self.rot_ocp, self.N, f"rot|lag{int(self.with_lag)}")
         self.trans: ChannelBackend = solver_cls(
