@@ -7,8 +7,9 @@ import sys
 import pytest
 
 from iap.analysis.compare import TABLE_ROWS, parse_controllers
+from iap.cli.app import main
 from iap.control.registry import CONTROLLER_KINDS, controller_entry
-from iap.errors import ScenarioError
+from iap.errors import FieldError
 
 
 def run_cli(*args):
@@ -77,6 +78,8 @@ def test_lqr_has_its_column_and_is_explained(tmp_path):
 
 
 @pytest.mark.parametrize("text", ["", "geometric,magic", "pid,pid"])
-def test_bad_controller_list_names_the_option(text):
-    with pytest.raises(ScenarioError, match="--controllers"):
+def test_bad_controller_list_names_the_option(text, capsys):
+    with pytest.raises(FieldError, match="field 'controllers'"):  # the library: the setting
         parse_controllers(text)
+    assert main(["compare", "paper-flight", "--controllers", text, "--no-plots"]) == 2
+    assert "option '--controllers'" in capsys.readouterr().err  # the CLI: its option
