@@ -247,7 +247,8 @@ def test_feasible_at_every_step_from_random_initial_errors(seed):
 
 def test_time_budget_fallbacks_shifted_then_terminal_law():
     """A budget no solve can meet: every later step falls back, first on the shifted
-    previous solution while it lasts, then on the terminal laws; never outside U."""
+    previous solution for at most shifted_fallback_max_s, then on the terminal laws;
+    never outside U."""
     sc = with_overrides(
         load_scenario("paper-flight"),
         **{
@@ -261,8 +262,11 @@ def test_time_budget_fallbacks_shifted_then_terminal_law():
     st = res.controller_stats
     steps = res.counters.outer_steps
     assert st["failures"]["timeout"] == steps - 1  # the first solve is exempt
-    # the previous plan covers N - 1 MPC steps = (N - 1) dt / control period outer steps
-    shifted = int(np.ceil((sc.controller.gmpc.horizon_steps - 1) * 0.05 / 0.02)) - 1
+    # the previous plan is flown open loop for N - 1 MPC steps at most, and for at most
+    # shifted_fallback_max_s since the last good solve (outer steps of 0.02 s)
+    g = sc.controller.gmpc
+    open_loop_s = min((g.horizon_steps - 1) * g.step_s, g.shifted_fallback_max_s)
+    shifted = int(np.ceil(open_loop_s / 0.02)) - 1
     assert st["fallback_shifted_steps"] == pytest.approx(shifted, abs=1)
     assert st["fallback_terminal_law_steps"] == steps - 1 - st["fallback_shifted_steps"]
     fb = res.trajectory["fallback"]

@@ -676,11 +676,14 @@ class GmpcController(OuterController):
         return exact, slack
 
     def _fallback(self, state: PlatformState, ref: Reference, t: float) -> tuple[FloatArray, int]:
-        """The shifted previous solution while it lasts, else the terminal laws."""
+        """The shifted previous solution while it lasts and for at most
+        ``shifted_fallback_max_s`` since the last good solve (an open-loop plan drifts
+        from a mismatched plant), else the terminal laws."""
         if self._prev is not None:
             t_prev, X_r, U_r, X_t, U_t = self._prev
             s = (t - t_prev) / self.dt
-            if s < self.N - 1:
+            open_loop_steps = self.cfg.shifted_fallback_max_s / self.dt
+            if s < min(self.N - 1, open_loop_steps):
                 tau = _interp_rows(U_r, s)[0]
                 F_world = _interp_rows(U_t, s)[0]
                 self._restore()

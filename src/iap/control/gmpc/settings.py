@@ -134,6 +134,16 @@ class GmpcConfig(StrictModel):
         PositiveFloat | None,
         Field(description="Per-solve time budget; null = the control period 1 / rate_hz [s]"),
     ] = None
+    shifted_fallback_max_s: Annotated[
+        PositiveFloat,
+        Field(
+            description=(
+                "After a failed solve the previous plan's inputs are flown open loop for at "
+                "most this long since the last good solve; then the terminal laws (feedback) "
+                "take over [s]"
+            )
+        ),
+    ] = 0.25
     enforce_time_budget: Annotated[
         StrictBool, Field(description="Replace solves over the budget by the fallback (real time)")
     ] = False
