@@ -113,9 +113,10 @@ class GmpcController(OuterController):
         every step: the reference for benchmarks and tests); :data:`BACKENDS`."""
         if backend not in BACKENDS:  # before the set-up's seconds of work
             raise FieldError("backend", f"one of {', '.join(BACKENDS)}", backend)
-        self.model, self.bounds, self.scenario = model, bounds, scenario
+        self.model, self.scenario = model, scenario
         self.target = target
         cfg = self.cfg = gmpc_settings(scenario)
+        self.bounds = _commanded_bounds(bounds, cfg.thrust_gain_max)
         self.gains = geometric_gains(scenario)
         lim = scenario.limits
         self.N, self.dt = cfg.horizon_steps, cfg.step_s
@@ -740,3 +741,16 @@ def _estimate_columns(est: WrenchEstimator) -> dict[str, float]:
     """The observer's estimate for the log (world force, body torque)."""
     names = ("dhat_fx_n", "dhat_fy_n", "dhat_fz_n", "dhat_tx_nm", "dhat_ty_nm", "dhat_tz_nm")
     return dict(zip(names, (*est.d_F, *est.d_T), strict=True))
+
+
+def _commanded_bounds(bounds: WrenchBounds, thrust_gain_max: float) -> WrenchBounds:
+    """U for the command: U's bounds divided by the declared thrust gain, so that every
+    output (the MPC's and the fallbacks') is applied inside U for any gain up to it."""
+    if thrust_gain_max == 1.0:
+        return bounds
+    return dataclasses.replace(
+        bounds,
+        torque_norm_max_nm=bounds.torque_norm_max_nm / thrust_gain_max,
+        force_horizontal_max_n=bounds.force_horizontal_max_n / thrust_gain_max,
+        force_vertical_max_n=bounds.force_vertical_max_n / thrust_gain_max,
+    )
