@@ -326,8 +326,11 @@ class RunSetup:
     controller_scenario: Scenario | None  # what the controller side believes (mismatch)
 
 
-def sample_params(spec: CampaignSpec, index: int) -> dict[str, Any]:
-    dists = spec.distributions()
+def sample_params(
+    spec: CampaignSpec, index: int, dists: dict[str, Distribution] | None = None
+) -> dict[str, Any]:
+    """Run ``index``'s draws; ``dists``: spec.distributions(), if already at hand."""
+    dists = spec.distributions() if dists is None else dists
     params = {f: d.sample(field_rng(spec.seed, index, f)) for f, d in dists.items()}
     params[_SEED_FIELD] = run_seed(spec.seed, index)
     return params
@@ -335,10 +338,10 @@ def sample_params(spec: CampaignSpec, index: int) -> dict[str, Any]:
 
 def build_run(spec: CampaignSpec, index: int, params: dict | None = None) -> RunSetup:
     """Run ``index`` of the campaign: its sampled parameters and its scenarios."""
-    params = sample_params(spec, index) if params is None else params
+    dists = spec.distributions()  # validates the base scenario: once per run
+    params = sample_params(spec, index, dists) if params is None else params
     data = _thaw(spec.base)
     named = {k: v for k, v in params.items() if k in PARAMETERS}
-    dists = spec.distributions()
     if "thrust_gain" in dists:  # the actuators' declared tolerance, known to the controller
         data.setdefault("controller", {}).setdefault("gmpc", {})
         data["controller"]["gmpc"]["thrust_gain_max"] = max(1.0, dists["thrust_gain"].upper)

@@ -29,8 +29,7 @@ def options(by_field: Mapping[str, str]) -> Iterator[None]:
     ``by_field``: the first part of the field path -> the option, e.g.
     ``{"vary": "--vary", "index": "--index"}``; the rest of the path follows the option
     (``vary.mass_scale`` -> ``--vary mass_scale``, ``links[1]`` -> ``--links[1]``). A
-    field that is already an option (``--x``, ``SCENARIO``) becomes an OptionError as it
-    is; a field not in the table passes through unchanged.
+    field not in the table passes through unchanged.
     """
     try:
         yield
@@ -40,9 +39,7 @@ def options(by_field: Mapping[str, str]) -> Iterator[None]:
         name, rest = (head.group(0), field[head.end() :]) if head else ("", field)
         if isinstance(err, ScenarioError | OptionError):
             raise
-        if field.startswith("-") or field.isupper():  # the CLI passed its option's name
-            option = field
-        elif name in by_field:  # links[1] -> --links[1]; vary.mass_scale -> --vary mass_scale
+        if name in by_field:  # links[1] -> --links[1]; vary.mass_scale -> --vary mass_scale
             option = by_field[name] + (" " + rest[1:] if rest.startswith(".") else rest)
         else:
             raise

@@ -55,7 +55,7 @@ def floats(text: str, n: int, field: str) -> list[float]:
 
 def signings(mode: str, keys: list[str] | None, n: int, field: str = "--signing-key"):
     """One Signing per link (or None each) from the mode and 1 or n keys."""
-    from iap.px4.mavlink import SIGNING_MODES, Signing, parse_signing_key
+    from iap.px4.mavlink import SIGNING_MODES, Signing
 
     if mode not in SIGNING_MODES:
         raise OptionError("--signing", f"one of {SIGNING_MODES}", mode)
@@ -68,9 +68,19 @@ def signings(mode: str, keys: list[str] | None, n: int, field: str = "--signing-
         raise OptionError(
             field, f"1 key or {n} keys (one per link) with --signing {mode}", len(items)
         )
-    parsed = [parse_signing_key(k, field) for k in items]
+    parsed = [_signing_key(k, field) for k in items]
     parsed = parsed * n if len(parsed) == 1 else parsed
     return [Signing(k, mode) for k in parsed]
+
+
+def _signing_key(text: str, option: str) -> bytes:
+    """One key, a bad one named by the option that gave it."""
+    from iap.px4.mavlink import Px4Error, parse_signing_key
+
+    try:
+        return parse_signing_key(text)
+    except Px4Error as err:
+        raise OptionError(option, err.expected, err.got) from err
 
 
 def check_out_dir(path: Path) -> Path:

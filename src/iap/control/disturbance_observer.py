@@ -51,21 +51,18 @@ class WrenchEstimator:
         self.reset()
 
     def reset(self, trim: HoverTrim | None = None) -> None:
-        """Start of a run. ``trim`` None: the lag model at the nominal hover and no
-        disturbance estimate. Else the command ``trim`` held the platform at rest, so the
-        lag model sits at it and the estimate is the fixed point of the update below at
-        v' = w' = 0, w = 0: d_F = -m_t g e3 - F_trim, d_T = -tau_trim (mass, thrust-gain
-        and constant-disturbance errors are in it from the start)."""
-        if trim is None:
-            self.F_a, self.T_a = -self.m * self.g * E3, np.zeros(3)
+        """Start of a run: the command ``trim`` held the platform at rest (None: the
+        model's nominal hover, a cold start), so the lag model sits at it and the
+        estimate is the fixed point of the update below at v' = w' = 0, w = 0:
+        d_F = -m_t g e3 - F_trim, d_T = -tau_trim (mass, thrust-gain and
+        constant-disturbance errors are in it from the start; 0 for the nominal hover)."""
+        trim = trim or HoverTrim.nominal(self.m, self.g)
+        self.F_a = np.array(trim.force_world_n, dtype=float)
+        self.T_a = np.array(trim.torque_body_nm, dtype=float)
+        if self.tau_obs is None:
             self.d_F, self.d_T = np.zeros(3), np.zeros(3)
         else:
-            self.F_a = np.array(trim.force_world_n, dtype=float)
-            self.T_a = np.array(trim.torque_body_nm, dtype=float)
-            if self.tau_obs is None:
-                self.d_F, self.d_T = np.zeros(3), np.zeros(3)
-            else:
-                self.d_F, self.d_T = -self.m * self.g * E3 - self.F_a, -self.T_a
+            self.d_F, self.d_T = -self.m * self.g * E3 - self.F_a, -self.T_a
         self.F_c, self.T_c = self.F_a.copy(), self.T_a.copy()
         self._last: PlatformState | None = None
 

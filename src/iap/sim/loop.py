@@ -229,13 +229,10 @@ class Simulation:
         """
         ini = self.scenario.initial
         R0 = matrix_from_rotvec(ini.attitude_rotvec_rad)
-        if trim is None:
-            force_body = R0.T @ np.array([0.0, 0.0, -self.model.hover_thrust_total_n])
-            torque_body, gain = np.zeros(3), 1.0
-        else:
-            force_body = R0.T @ trim.force_world_n
-            torque_body, gain = trim.torque_body_nm, self.scenario.simulation.thrust_gain
-        alloc = self.allocator.allocate(np.concatenate([force_body, torque_body]), R0)
+        gain = 1.0 if trim is None else self.scenario.simulation.thrust_gain
+        trim = trim or HoverTrim.nominal(self.model.mass_total_kg, self.model.gravity_mps2)
+        force_body = R0.T @ trim.force_world_n
+        alloc = self.allocator.allocate(np.concatenate([force_body, trim.torque_body_nm]), R0)
         return self.plant.initial_state(
             ini.position_m,
             R0,
