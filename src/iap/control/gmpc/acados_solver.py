@@ -286,7 +286,11 @@ class AcadosChannelSolver:
         self._solver.reset()
 
     def solve(self) -> SolveStatus:
-        return acados_status(int(self._solve(self._capsule)))
+        return acados_status(self.solve_code())
+
+    def solve_code(self) -> int:
+        """One solve; acados' return value (what :meth:`solve` maps to a status)."""
+        return int(self._solve(self._capsule))
 
     def get_iterate(self) -> tuple[FloatArray, FloatArray]:
         out_get, c, d, o = self._out_get, self._config, self._dims, self._out
@@ -352,6 +356,11 @@ class FailoverChannelSolver:
         self._guess: tuple[FloatArray, FloatArray] | None = None
         self._active = self.fast
         self.failovers = 0
+
+    def instrument(self, wrap: Callable[[AcadosChannelSolver], Any]) -> None:
+        """Route the calls to both solvers through ``wrap(solver)`` (same interface)."""
+        self.fast, self.safe = wrap(self.fast), wrap(self.safe)
+        self._active = self.fast
 
     def set_cost(self, stage: int, field: str, value: FloatArray) -> None:
         self.fast.set_cost(stage, field, value)

@@ -39,7 +39,7 @@ from iap.control.base import (
 )
 from iap.control.disturbance_observer import WrenchEstimator
 from iap.control.geometric import terminal_wrench
-from iap.control.gmpc.acados_solver import H_LOWER, FailoverChannelSolver
+from iap.control.gmpc.acados_solver import H_LOWER, AcadosChannelSolver, FailoverChannelSolver
 from iap.control.gmpc.backend import BackendFactory, ChannelBackend, SolveStatus, StepStatus
 from iap.control.gmpc.ipopt_solver import IpoptChannelSolver
 from iap.control.gmpc.plan import PlanLimits, terminal_sets
@@ -376,11 +376,12 @@ class GmpcController(OuterController):
         """Stage k's force rows A_F R_k^T (world F -> body facets), R_k planned."""
         assert self.plan.producible is not None  # called only with n_w rows
         A = self.plan.producible.force_normals
-        D = self._D_trans.copy()
+        R = X_rot_plan[: self.N, 0:9].reshape(self.N, 3, 3)
+        # D per stage in column-major order (acados' layout): D_k^T is (nu, ng) C-order
+        D_t = np.repeat(self._D_trans.T[None], self.N, axis=0)
+        D_t[:, :, self._rows["producible"]] = np.matmul(A, R.transpose(0, 2, 1)).transpose(0, 2, 1)
         for i in range(self.N):
-            R_k = X_rot_plan[i, 0:9].reshape(3, 3)
-            D[self._rows["producible"]] = A @ R_k.T
-            self.trans.set_matrix(i, "D", D)
+            self.trans.set_matrix(i, "D", D_t[i].T)
 
     # ---- reconfiguration after a failed sub-UAV (iap.faults; docs/faults.md) ------------
     def reconfigure(
@@ -457,6 +458,30 @@ class GmpcController(OuterController):
         )
         return time.perf_counter() - t0
 
+    # ---- the exported C solver (iap.export) -----------------------------------------------
+    def acados_solvers(self) -> list[AcadosChannelSolver]:
+        """The four compiled solvers, in a fixed order: rotational fast and robust,
+        translational fast and robust (the acados backend only)."""
+        if not (
+            isinstance(self.rot, FailoverChannelSolver)
+            and isinstance(self.trans, FailoverChannelSolver)
+        ):
+            raise FieldError("backend", "acados (the compiled solvers)", self.backend)
+        return [self.rot.fast, self.rot.safe, self.trans.fast, self.trans.safe]
+
+    def instrument(self, wrap: Callable[[AcadosChannelSolver, int], Any]) -> None:
+        """Route every call to solver i of :meth:`acados_solvers` through ``wrap(solver,
+        i)`` (the solver export's recorder), then send the set-up's data again so that
+        it passes through the wrappers too."""
+        solvers = self.acados_solvers()
+        assert isinstance(self.rot, FailoverChannelSolver)
+        assert isinstance(self.trans, FailoverChannelSolver)
+        wrapped = {id(s): wrap(s, i) for i, s in enumerate(solvers)}
+        self.rot.instrument(lambda s: wrapped[id(s)])
+        self.trans.instrument(lambda s: wrapped[id(s)])
+        self._configure()
+        self.reset()
+
     # ---- run-time ---------------------------------------------------------------------
     def reset(self, trim: HoverTrim | None = None) -> None:
         """``trim``: the wrench that held the platform before t = 0; the lag states and
@@ -474,12 +499,21 @@ class GmpcController(OuterController):
         self.estimator.reset(trim)
         self._F_prev = self.estimator.F_a.copy()
 
-    def _trans_params(self, r: Reference, R_body: FloatArray | None = None) -> FloatArray:
+    def _trans_params(
+        self, refs: Sequence[Reference], R_body: FloatArray | None = None
+    ) -> FloatArray:
+        """(len(refs), np): the translational parameters of the stages ``refs`` cover
+        (``R_body``: their planned attitudes, (len, 9) row-major, U in the body frame)."""
         extra: dict[str, FloatArray] = {} if R_body is None else {"R_body": R_body}
         if self.with_lag:
             extra["d_F"] = self.estimator.d_F
-        return self._trans_params_base.pack(
-            p_ref=r.p_m, v_ref=r.v_mps, a_ref=r.a_mps2, F_prev=self._F_prev, **extra
+        return self._trans_params_base.pack_stages(
+            len(refs),
+            p_ref=np.array([r.p_m for r in refs]),
+            v_ref=np.array([r.v_mps for r in refs]),
+            a_ref=np.array([r.a_mps2 for r in refs]),
+            F_prev=self._F_prev,
+            **extra,
         )
 
     def _reference_unchanged(self, refs: list[Reference]) -> bool:
@@ -494,17 +528,23 @@ class GmpcController(OuterController):
         return same
 
     def _set_rot_params(self, refs: list[Reference]) -> None:
-        d_tau = self.estimator.d_T
-        for i, r in enumerate(refs):
-            self.rot.set_params(i, self._rot_params.pack(R_ref=r.R, w_ref=r.w_radps, d_tau=d_tau))
+        P = self._rot_params.pack_stages(
+            len(refs),
+            R_ref=np.array([r.R for r in refs]),
+            w_ref=np.array([r.w_radps for r in refs]),
+            d_tau=self.estimator.d_T,
+        )
+        for i in range(len(refs)):
+            self.rot.set_params(i, P[i])
 
     def _set_trans_params(
         self, refs: list[Reference], X_rot_plan: FloatArray | None = None
     ) -> None:
         """Every stage; with U in the body frame, the planned attitude goes along."""
-        for i, r in enumerate(refs):
-            R_body = None if X_rot_plan is None else X_rot_plan[i, 0:9]
-            self.trans.set_params(i, self._trans_params(r, R_body))
+        R_body = None if X_rot_plan is None else X_rot_plan[: len(refs), 0:9]
+        P = self._trans_params(refs, R_body)
+        for i in range(len(refs)):
+            self.trans.set_params(i, P[i])
 
     def _initial_guess(
         self, x_rot: FloatArray, x_trans: FloatArray
@@ -595,7 +635,7 @@ class GmpcController(OuterController):
             self._set_rot_params(refs)
         if self.frame == "world":
             if unchanged:  # only F_prev, a stage-0 parameter, changed
-                self.trans.set_params(0, self._trans_params(refs[0]))
+                self.trans.set_params(0, self._trans_params(refs[:1])[0])
             else:
                 self._set_trans_params(refs)
         self._align_polytopes(refs[-1].p_m - p_m)

@@ -82,3 +82,16 @@ class ParamTemplate:
         for name, v in values.items():
             out[self._slices[name]] = np.ravel(v)
         return out
+
+    def pack_stages(self, n_stages: int, **values: npt.ArrayLike) -> FloatArray:
+        """``pack`` for ``n_stages`` stages at once: (n_stages, np), row i = stage i.
+        Each value is one block for every stage (its size) or one per stage
+        (n_stages, size; a stage's block flattened row-major)."""
+        if values.keys() != self._free_set:
+            raise KeyError(f"expected the parameter blocks {self.free}, got {sorted(values)}")
+        out = np.tile(self._base, (n_stages, 1))
+        for name, v in values.items():
+            a = np.asarray(v, dtype=float)
+            size = self._size(name)
+            out[:, self._slices[name]] = a.reshape(-1, size) if a.size != size else a.ravel()
+        return out
