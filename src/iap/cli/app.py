@@ -16,6 +16,7 @@ from iap.cli import (
     campaign_cmd,
     check_cmd,
     compare_cmd,
+    export_cmd,
     gcs_send_cmd,
     px4_bridge_cmd,
     px4_endpoint_cmd,
@@ -65,6 +66,7 @@ app.command("campaign")(campaign_cmd.campaign)
 app.command("px4-bridge")(px4_bridge_cmd.px4_bridge)
 app.command("px4-endpoint")(px4_endpoint_cmd.px4_endpoint)
 app.command("gcs-send")(gcs_send_cmd.gcs_send)
+app.command("export-solver")(export_cmd.export_solver)
 app.add_typer(bench_cmd.app, name="bench")
 
 
