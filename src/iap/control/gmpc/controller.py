@@ -56,6 +56,7 @@ from iap.control.gmpc.problem import (
 )
 from iap.control.gmpc.settings import geometric_gains, gmpc_settings, outer_rate_hz
 from iap.control.gmpc.terminal import TerminalSet
+from iap.control.gmpc.warm_start import shifted_rows
 from iap.control.solver_stats import solve_time_stats
 from iap.errors import FieldError
 from iap.model.platform import PlatformModel
@@ -81,17 +82,6 @@ BACKENDS: dict[str, BackendFactory] = {
 
 # the last good step: (t s, X_rot, U_rot, X_trans, U_trans)
 _Solution = tuple[float, FloatArray, FloatArray, FloatArray, FloatArray]
-
-
-def _interp_rows(A: FloatArray, s: float) -> FloatArray:
-    """Rows of A sampled at fractional indices i + s (clamped to the last row)."""
-    idx = np.arange(A.shape[0]) + s
-    lo = np.clip(np.floor(idx).astype(int), 0, A.shape[0] - 1)
-    hi = np.clip(lo + 1, 0, A.shape[0] - 1)
-    f = (idx - np.floor(idx))[:, None]
-    out: FloatArray = (1 - f) * A[lo] + f * A[hi]
-    out[idx >= A.shape[0] - 1] = A[-1]
-    return out
 
 
 class GmpcController(OuterController):
@@ -613,7 +603,7 @@ class GmpcController(OuterController):
         """The previous solution shifted by the time since it was computed (step 2)."""
         assert self._prev is not None  # every step after the first
         s = (t - self._prev[0]) / self.dt
-        return tuple(_interp_rows(A, s) for A in self._prev[1:])
+        return tuple(shifted_rows(A, s) for A in self._prev[1:])
 
     def _load_step(
         self,
@@ -725,8 +715,8 @@ class GmpcController(OuterController):
             s = (t - t_prev) / self.dt
             open_loop_steps = self.cfg.shifted_fallback_max_s / self.dt
             if s < min(self.N - 1, open_loop_steps):
-                tau = _interp_rows(U_r, s)[0]
-                F_world = _interp_rows(U_t, s)[0]
+                tau = shifted_rows(U_r, s)[0]
+                F_world = shifted_rows(U_t, s)[0]
                 self._restore()
                 return np.concatenate([state.R.T @ F_world, tau]), FALLBACK_SHIFTED
         self._restore()
