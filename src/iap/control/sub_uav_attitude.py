@@ -8,7 +8,8 @@ which is exponentially stable for rotation errors below 90 deg (Lee, Leok, McCla
 2010), as the paper's cascade argument assumes (Remark 1). Gains are written as a
 natural frequency and damping ratio: k_R = w_n^2, k_w = 2 zeta w_n (per unit inertia).
 Torque saturates per body axis at the sub-UAV's ``torque_max_nm``. Vectorised over
-the n sub-UAVs.
+the n sub-UAVs. Its compiled twin, for whole outer periods in one call (iap.sim.loop):
+:func:`iap.dynamics.period_kernel.attitude_torque_into`.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from iap.dynamics.period_kernel import AttitudeParams
 from iap.model.types import FloatArray
 
 
@@ -31,6 +33,16 @@ class SubUavAttitudeController:
         self.torque_max_nm = np.asarray(torque_max_nm, dtype=float)[:, None]
         self.k_R = natural_frequency_radps**2
         self.k_w = 2.0 * damping_ratio * natural_frequency_radps
+
+    def compiled_params(self) -> AttitudeParams:
+        """The law's constants for its compiled twin
+        (:func:`iap.dynamics.period_kernel.attitude_torque_into`, same arithmetic)."""
+        return AttitudeParams(
+            J=np.ascontiguousarray(self.J, dtype=float),
+            k_R=float(self.k_R),
+            k_w=float(self.k_w),
+            torque_max=np.ascontiguousarray(self.torque_max_nm[:, 0], dtype=float),
+        )
 
     def torque(self, R: FloatArray, w: FloatArray, R_d: FloatArray) -> FloatArray:
         """(n, 3) body torques for attitudes R (n,3,3), rates w (n,3), commands R_d."""

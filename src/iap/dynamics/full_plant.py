@@ -142,12 +142,30 @@ class FullPlant:
         """Advance one fixed physics step with RKMK4 (rotations stay on SO(3))."""
         return self.advance(state, u, dt, 1)
 
+    def thrust_targets(
+        self, thrust_cmd_n: np.ndarray, thrust_override_n: np.ndarray | None = None
+    ) -> np.ndarray:
+        """(n,) what each thrust tracks (N): the command saturated, or a failed motor's
+        override (finite entries of ``thrust_override_n``, not saturated)."""
+        T_target = self.saturate_thrust(np.asarray(thrust_cmd_n, dtype=float))
+        if thrust_override_n is not None:
+            failed = np.isfinite(thrust_override_n)
+            T_target[failed] = thrust_override_n[failed]
+        return T_target
+
+    @property
+    def has_lag(self) -> np.ndarray:
+        """(n,) bool: False where a thrust follows its target at once (no motor lag)."""
+        return self._has_lag
+
+    @property
+    def params(self) -> kernel.KernelParams:
+        """The compiled kernel's constant parameters (mass, inertias, limits, lags)."""
+        return self._params
+
     def advance(self, state: PlantState, u: PlantInputs, dt: float, n_steps: int) -> PlantState:
         """Advance ``n_steps`` fixed steps with the inputs held (compiled loop)."""
-        T_target = self.saturate_thrust(np.asarray(u.thrust_cmd_n, dtype=float))
-        if u.thrust_override_n is not None:
-            failed = np.isfinite(u.thrust_override_n)
-            T_target[failed] = u.thrust_override_n[failed]
+        T_target = self.thrust_targets(u.thrust_cmd_n, u.thrust_override_n)
         x = state.x
         if not self._has_lag.all():  # no lag: thrust follows the (saturated) command
             x = x.copy()

@@ -341,15 +341,16 @@ def rkmk4_advance(R, x, n, p, sub_torque, dist, T_target, dt, n_steps):
 
 
 class _CompileNotice(numba_event.Listener):
-    """Logs once when numba really compiles this kernel (a cache miss, not a cache load):
-    the first run on a machine waits ~15 s for it, and should say why (logger "iap")."""
+    """Logs once when numba really compiles this kernel or the period kernel next to it
+    (a cache miss, not a cache load): the first run on a machine waits ~15 s for it, and
+    should say why (logger "iap")."""
 
     said = False
 
     def on_start(self, event) -> None:
         disp = (event.data or {}).get("dispatcher")
         if not self.said and getattr(disp, "py_func", None) is not None:
-            if disp.py_func.__module__ == __name__:
+            if disp.py_func.__module__ in (__name__, "iap.dynamics.period_kernel"):
                 type(self).said = True
                 log.info("compiling the physics kernel (numba), once: ~15 s; cached afterwards")
 

@@ -23,6 +23,12 @@ class MotorFaultInjection:
     def active(self, t_s: float) -> list:
         return [f for f in self.faults if t_s >= f.at_s - 1e-12]
 
+    def steady_between(self, t0_s: float, t1_s: float) -> bool:
+        """True when no fault starts in (t0_s, t1_s]: :meth:`thrust_override` and
+        :meth:`torque_lost` at t0_s hold until t1_s (a stuck thrust is the one taken at
+        the fault's first instant, t0_s at the latest)."""
+        return len(self.active(t0_s)) == len(self.active(t1_s))
+
     def thrust_override(self, t_s: float, thrust_now_n: np.ndarray) -> np.ndarray | None:
         """(n,) thrust targets of the failed motors, NaN for healthy ones; None if none
         has failed yet. ``thrust_now_n``: the plant's thrust now (a stuck motor without

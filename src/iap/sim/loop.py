@@ -10,6 +10,14 @@ Multi-rate, all on one fixed physics step dt (default 1 ms):
 - every physics step: one RKMK4 step of the full plant. Steps between loop instants
   run in one compiled call; the disturbance is sampled at each loop instant (the
   inner period, 4 ms by default) and held in between.
+With setpoints delivered at once (:class:`~iap.sim.link.IdealLink`) a whole outer
+period is one compiled call (attitude loops and plant,
+:func:`iap.dynamics.period_kernel.advance_period`), bit-identical to stepping it loop
+instant by loop instant: the disturbance is sampled for each instant in the same order,
+and the telemetry of every instant goes to the fault detectors afterwards, in order
+(what they trigger acts from the next outer step on). A bus link, a mirrored link and a
+period in which a scenario motor fault starts are stepped instant by instant;
+``Simulation(..., compiled_period=False)`` steps everything so.
 The run ends at ``duration_s``, or early when the state diverges (status "diverged")
 or something raises (status "error"); the log is flushed either way.
 
@@ -30,13 +38,15 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import numpy.typing as npt
 
 from iap.allocation import make_allocator
 from iap.control.base import HoverTrim, PlatformState, controller_section
 from iap.control.registry import make_controller
 from iap.control.sub_uav_attitude import SubUavAttitudeController
+from iap.dynamics import period_kernel
 from iap.dynamics.disturbance import DisturbanceModel
-from iap.dynamics.full_plant import FullPlant, PlantInputs
+from iap.dynamics.full_plant import FullPlant, PlantInputs, PlantState
 from iap.errors import ScenarioError
 from iap.faults.injection import MotorFaultInjection
 from iap.faults.motion_residual import MotionResidual
@@ -56,13 +66,12 @@ from iap.reference import (
 from iap.scenario.schema import Scenario
 from iap.sim.columns import StepFacts, row
 from iap.sim.fault_summary import motor_faults_summary
-from iap.sim.link import SetpointLink, link_from_scenario
+from iap.sim.link import IdealLink, SetpointLink, link_from_scenario
 from iap.sim.trajectory_log import TrajectoryLog
 from iap.so3 import E3, matrix_from_rotvec, quat_wxyz_from_matrix
 
 if TYPE_CHECKING:
     from iap.allocation.base import Allocation
-    from iap.dynamics.full_plant import PlantState
     from iap.faults.motor_detector import MotorFaultDetection
 
 ALLOCATION_EXACT_TOL = 1e-6  # |u0 - B f| below this counts as the exact wrench
@@ -95,6 +104,7 @@ class SimResult:
     controller_stats: dict[str, Any] | None = None
     bus: dict[str, Any] | None = None  # Swarmlink statistics with a [bus] table (iap.bus.link)
     faults: dict[str, Any] | None = None  # motor faults: records, detector, descent (iap.faults)
+    compiled_periods: int = 0  # outer periods advanced in one compiled call (the rest per chunk)
 
 
 @dataclass
@@ -110,6 +120,8 @@ class _Run:
     n_steps: int  # physics steps in duration_s
     sub_torque: FloatArray  # (n, 3) the sub-UAVs' attitude torques, held over an inner period
     disturbance: FloatArray  # (6,) disturbance over the last chunk, MP body (N, N m)
+    k: int = 0  # the loop instant being stepped (physics steps from t = 0)
+    compiled_periods: int = 0  # outer periods advanced in one compiled call
 
 
 def steps_per_period(rate_hz: float, dt_s: float, field_name: str) -> int:
@@ -127,11 +139,20 @@ def steps_per_period(rate_hz: float, dt_s: float, field_name: str) -> int:
 class Simulation:
     """Everything one run needs, built from a scenario (readable top to bottom)."""
 
-    def __init__(self, scenario: Scenario, controller_scenario: Scenario | None = None):
+    def __init__(
+        self,
+        scenario: Scenario,
+        controller_scenario: Scenario | None = None,
+        *,
+        compiled_period: bool = True,
+    ):
         """``controller_scenario``: what the controller side (outer controller, allocation,
         sub-UAV attitude loops) believes, for a model mismatch; the plant, metrics and
-        bounds of the summary keep ``scenario``. Default: the same scenario."""
+        bounds of the summary keep ``scenario``. Default: the same scenario.
+        ``compiled_period``: False steps every outer period loop instant by loop instant
+        even where one compiled call would give the same result (tests, benchmarks)."""
         self.scenario = sc = scenario
+        self.compiled_period = compiled_period
         self.model = PlatformModel.from_scenario(sc)
         self.bounds = WrenchBounds.from_limits(
             sc.limits, self.model.mass_total_kg, self.model.gravity_mps2
@@ -160,6 +181,7 @@ class Simulation:
             sc.sub_uav_control.natural_frequency_radps,
             sc.sub_uav_control.damping_ratio,
         )
+        self._attitude_params = self.attitude.compiled_params()
         self.dt = sc.simulation.physics_step_s
         self.outer_every = steps_per_period(
             controller_section(sc).rate_hz, self.dt, "controller.rate_hz"
@@ -259,21 +281,20 @@ class Simulation:
         """
         r = self._start(csv_path, progress, self.link if link is None else link, target)
         wall0 = time.perf_counter()
-        k = 0
         try:
-            for k in range(0, r.n_steps + 1, self.chunk):
-                if not self._step(r, k):
-                    break
+            k: int | None = 0
+            while k is not None and k <= r.n_steps:
+                k = self._step(r, k)
         except Exception as exc:  # a run that raises still keeps its log
             if _caused_by_ctrl_c(exc):  # Ctrl-C inside a C extension comes back wrapped
-                r.counters.interrupted_at_s = k * self.dt
+                r.counters.interrupted_at_s = r.k * self.dt
             else:
                 r.counters.error = f"{type(exc).__name__}: {exc}"
         except KeyboardInterrupt:  # Ctrl-C: return what was simulated (status "interrupted")
-            r.counters.interrupted_at_s = k * self.dt
+            r.counters.interrupted_at_s = r.k * self.dt
         finally:
             r.log.close()
-        return self._result(r, k * self.dt, wall0)
+        return self._result(r, r.k * self.dt, wall0)
 
     # ---- the run's steps -------------------------------------------------------------------
     def _start(
@@ -300,19 +321,24 @@ class Simulation:
             disturbance=np.zeros(6),
         )
 
-    def _step(self, r: _Run, k: int) -> bool:
-        """Physics step k: an outer step when due, then the chunk up to the next loop
-        instant. False when the run ends here (diverged, or at ``duration_s``)."""
+    def _step(self, r: _Run, k: int) -> int | None:
+        """Loop instant k (physics steps): an outer step when due, then the chunk up to the
+        next loop instant, or the whole outer period in one compiled call. Returns the
+        next loop instant; None when the run ends here (diverged, or at ``duration_s``)."""
+        r.k = k
         t = k * self.dt
         steps = min(self.chunk, r.n_steps - k)
         if np.any(self.plant.contact_torque_on_sub_mp_frame(r.state)):
             r.counters.joint_limit_contact_s += steps * self.dt
-        if k % self.outer_every == 0 and not self._outer_step(r, t):
-            return False
+        if k % self.outer_every == 0:
+            if not self._outer_step(r, t):
+                return None
+            if steps > 0 and self._period_compiles(r, k):
+                return self._compiled_period(r, k)
         if steps == 0:
-            return False
+            return None
         self._inner_chunk(r, k, t, steps)
-        return True
+        return k + self.chunk
 
     def _outer_step(self, r: _Run, t: float) -> bool:
         """Read the state, compute u0, allocate it, command the link, log one row.
@@ -394,6 +420,81 @@ class Simulation:
         inputs = PlantInputs(thrust_sub * gain, torque, r.disturbance, override)
         r.state = plant.advance(state, inputs, self.dt, steps)
 
+    def _period_chunks(self, r: _Run, k: int) -> range:
+        """The loop instants (physics steps) of the outer period from k, up to the end."""
+        return range(k, min(k + self.outer_every, r.n_steps), self.chunk)
+
+    def _period_compiles(self, r: _Run, k: int) -> bool:
+        """Can the outer period from loop instant k run as one compiled call, exactly?
+        With setpoints delivered at once and held (IdealLink) and no scenario motor fault
+        starting inside the period; never with the switch ``compiled_period`` off."""
+        if not self.compiled_period or type(r.link) is not IdealLink:
+            return False
+        t_last = self._period_chunks(r, k)[-1] * self.dt
+        return self.injection.steady_between(k * self.dt, t_last)
+
+    def _compiled_period(self, r: _Run, k0: int) -> int:
+        """The outer period from loop instant k0 in one compiled call: the inputs the
+        per-chunk path would take at each instant (setpoints, thrust targets, torque
+        losses: those of k0; the disturbance sampled instant by instant), then the
+        instants' Python side (:meth:`_replay_instants`). Returns the next loop instant."""
+        plant, state, dt = self.plant, r.state, self.dt
+        ks = self._period_chunks(r, k0)
+        steps = [min(self.chunk, r.n_steps - k) for k in ks]
+        thrust_sub, R_sub = r.link.deliver(k0 * dt, plant, state)
+        override = self.injection.thrust_override(k0 * dt, plant.unpack(state.x)[4])
+        torque_on = ~self.injection.torque_lost(k0 * dt)
+        dist = np.array(
+            [self.disturbance.step(k * dt, s * dt) for k, s in zip(ks, steps, strict=True)]
+        )
+        gain = self.scenario.simulation.thrust_gain
+        R_hist, x_hist, contact, held = period_kernel.advance_period(
+            state.R,
+            state.x,
+            plant.n,
+            plant.params,
+            self._attitude_params,
+            np.ascontiguousarray(R_sub, dtype=float),
+            plant.thrust_targets(thrust_sub * gain, override),
+            plant.has_lag,
+            torque_on,
+            np.ascontiguousarray(r.sub_torque, dtype=float),
+            dist,
+            np.array(steps, dtype=np.int64),
+            np.array([k % self.inner_every == 0 for k in ks]),
+            float(dt),
+        )
+        self._replay_instants(r, ks, steps, R_hist, x_hist, contact, thrust_sub)
+        r.sub_torque, r.disturbance = held, dist[-1]
+        r.compiled_periods += 1
+        return ks[-1] + self.chunk
+
+    def _replay_instants(
+        self,
+        r: _Run,
+        ks: range,
+        steps: list[int],
+        R_hist: FloatArray,
+        x_hist: FloatArray,
+        contact: npt.NDArray[np.bool_],
+        thrust_sub: FloatArray,
+    ) -> None:
+        """A compiled period's loop instants on the Python side, in the per-chunk path's
+        order: at each instant the state (``R_hist``, ``x_hist``: the kernel's at every
+        chunk start), its joint-contact time (the first instant's: counted by
+        :meth:`_step`) and the fault detectors on its telemetry; then the period's end."""
+        jT = 9 + 3 * self.model.n  # the thrusts in x
+        t_s = r.state.t_s
+        for j, k in enumerate(ks):
+            if j > 0:
+                r.k = k
+                r.state = PlantState(R_hist[j], x_hist[j], t_s)
+                if contact[j]:
+                    r.counters.joint_limit_contact_s += steps[j] * self.dt
+            self._detect_motor_faults(k, k * self.dt, r.state, x_hist[j, jT:], thrust_sub)
+            t_s = t_s + steps[j] * self.dt
+        r.state = PlantState(R_hist[-1], x_hist[-1], t_s)
+
     def _detect_motor_faults(
         self,
         k: int,
@@ -434,6 +535,7 @@ class Simulation:
             simulated_s=t_end,
             controller_stats=self.controller.stats(),
             bus=r.link.finish(t_end),
+            compiled_periods=r.compiled_periods,
             faults=motor_faults_summary(
                 self.injection.faults,
                 self.detector,
