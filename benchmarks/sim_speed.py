@@ -1,12 +1,17 @@
 """Simulator speed: physics step cost and closed-loop real-time factor.
 
-Run: .venv/bin/python benchmarks/sim_speed.py
+Run: .venv/bin/python benchmarks/sim_speed.py [duration_s]
+For paper-flight and paper-sim: the compiled physics step, and the closed-loop
+real-time factor (simulated s / wall s) with the geometric law and with gmpc, each with
+an outer period in one compiled call (the default) and stepped loop instant by loop
+instant (``Simulation(..., compiled_period=False)``; both fly the same trajectory).
 Prints a table and one JSON line. Not a test: numbers depend on the machine.
 """
 
 from __future__ import annotations
 
 import json
+import sys
 import time
 
 import numpy as np
@@ -14,6 +19,9 @@ import numpy as np
 from iap.dynamics.full_plant import PlantInputs
 from iap.scenario.loader import load_scenario, with_overrides
 from iap.sim.loop import Simulation
+
+CONTROLLERS = ("geometric", "gmpc")
+PATHS = {"compiled": True, "per_chunk": False}  # column suffix -> compiled_period
 
 
 def physics_step_us(name: str, n_steps: int = 20_000) -> float:
@@ -27,35 +35,41 @@ def physics_step_us(name: str, n_steps: int = 20_000) -> float:
     return (time.perf_counter() - t0) / n_steps * 1e6
 
 
-def closed_loop(name: str, duration_s: float = 10.0) -> tuple[float, float]:
-    sc = with_overrides(load_scenario(name), duration_s=duration_s)
-    Simulation(with_overrides(sc, duration_s=0.1)).run()  # warm up
-    r = Simulation(sc).run()
-    return r.wall_time_s, r.simulated_s / r.wall_time_s
+def realtime_factor(name: str, controller: str, compiled: bool, duration_s: float) -> float:
+    """Simulated seconds per wall second of a closed-loop run (after a short warm-up)."""
+    sc = with_overrides(
+        load_scenario(name), duration_s=duration_s, **{"controller.kind": controller}
+    )
+    Simulation(with_overrides(sc, duration_s=0.1), compiled_period=compiled).run()  # warm up
+    r = Simulation(sc, compiled_period=compiled).run()
+    return r.simulated_s / r.wall_time_s
+
+
+def measure(name: str, duration_s: float) -> dict[str, object]:
+    row: dict[str, object] = {"scenario": name, "physics_step_us": physics_step_us(name)}
+    for controller in CONTROLLERS:
+        for path, compiled in PATHS.items():
+            rtf = realtime_factor(name, controller, compiled, duration_s)
+            row[f"realtime_factor_{controller}_{path}"] = rtf
+    return row
+
+
+def print_table(rows: list[dict[str, object]], duration_s: float) -> None:
+    heads = [f"{c} {p}" for c in CONTROLLERS for p in PATHS]
+    print(f"closed loop: x real time over {duration_s:g} s flights")
+    print(f"{'scenario':<14}{'physics step (us)':>19}" + "".join(f"{h:>20}" for h in heads))
+    for r in rows:
+        cells = "".join(
+            f"{r[f'realtime_factor_{c}_{p}']:>20.2f}" for c in CONTROLLERS for p in PATHS
+        )
+        print(f"{r['scenario']:<14}{r['physics_step_us']:>19.2f}" + cells)
 
 
 def main() -> None:
-    rows = []
-    for name in ("paper-flight", "paper-sim"):
-        step = physics_step_us(name)
-        wall, rtf = closed_loop(name)
-        rows.append(
-            {
-                "scenario": name,
-                "physics_step_us": step,
-                "wall_10s_sim_s": wall,
-                "realtime_factor": rtf,
-            }
-        )
-    print(
-        f"{'scenario':<14}{'physics step (us)':>20}{'10 s flight wall (s)':>24}{'x real time':>14}"
-    )
-    for r in rows:
-        print(
-            f"{r['scenario']:<14}{r['physics_step_us']:>20.2f}{r['wall_10s_sim_s']:>24.2f}"
-            f"{r['realtime_factor']:>14.2f}"
-        )
-    print(json.dumps({"benchmark": "sim_speed", "results": rows}))
+    duration_s = float(sys.argv[1]) if len(sys.argv) > 1 else 10.0
+    rows = [measure(name, duration_s) for name in ("paper-flight", "paper-sim")]
+    print_table(rows, duration_s)
+    print(json.dumps({"benchmark": "sim_speed", "duration_s": duration_s, "results": rows}))
 
 
 if __name__ == "__main__":
