@@ -36,6 +36,14 @@ def vee(A: np.ndarray) -> np.ndarray:
     return 0.5 * np.array([A[2, 1] - A[1, 2], A[0, 2] - A[2, 0], A[1, 0] - A[0, 1]])
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b over the last axis (length 3): np.cross's arithmetic, operation for operation,
+    without its axis handling (which costs more than the products for a few vectors)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
 def exp_so3(phi: np.ndarray) -> np.ndarray:
     """Rodrigues' formula: rotation matrix exp(phi^) of a rotation vector phi (rad)."""
     phi = np.asarray(phi, dtype=float)
@@ -110,7 +118,7 @@ def rotation_minimal_from_e3(d: np.ndarray) -> np.ndarray:
     """
     d = np.asarray(d, dtype=float)
     c = float(np.clip(d[2], -1.0, 1.0))
-    axis = np.cross(E3, d)
+    axis = cross(E3, d)
     s = float(np.linalg.norm(axis))
     if s < 1e-12:
         return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
@@ -127,6 +135,14 @@ def quat_wxyz_from_matrix(R: np.ndarray) -> np.ndarray:
     x, y, z, w = Rotation.from_matrix(R).as_quat()
     q = np.array([w, x, y, z])
     return q if w >= 0 else -q
+
+
+def quats_wxyz_from_matrices(R: np.ndarray) -> np.ndarray:
+    """(k, 4) unit quaternions (w, x, y, z), w >= 0, of k rotation matrices (k, 3, 3): one
+    scipy call, each row bit for bit what :func:`quat_wxyz_from_matrix` gives."""
+    q = Rotation.from_matrix(R).as_quat()[:, [3, 0, 1, 2]]
+    out: np.ndarray = np.where(q[:, :1] >= 0, q, -q)
+    return out
 
 
 def matrix_from_quat_wxyz(q_wxyz) -> np.ndarray:

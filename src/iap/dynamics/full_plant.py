@@ -26,6 +26,7 @@ import numpy as np
 
 from iap.dynamics import kernel
 from iap.model.platform import PlatformModel
+from iap.so3 import cross
 
 
 @dataclass
@@ -133,7 +134,7 @@ class FullPlant:
 
     def mp_velocity_mps(self, state: PlantState) -> np.ndarray:
         w0 = state.x[6:9]
-        return state.x[3:6] - state.R[0] @ np.cross(w0, self.model.com_in_mp_m)
+        return state.x[3:6] - state.R[0] @ cross(w0, self.model.com_in_mp_m)
 
     def saturate_thrust(self, thrust_cmd_n: np.ndarray) -> np.ndarray:
         return np.clip(thrust_cmd_n, self.model.thrust_min_n, self.model.thrust_max_n)
@@ -196,17 +197,23 @@ class FullPlant:
         d_z = np.einsum("j,njk->nk", state.R[0][:, 2], state.R[1:])[:, 2]
         return np.arccos(np.clip(d_z, -1.0, 1.0))
 
-    def outputs(self, state: PlantState) -> PlantOutputs:
+    def outputs(
+        self, state: PlantState, contact_torque_on_sub: np.ndarray | None = None
+    ) -> PlantOutputs:
+        """The logged quantities at ``state``; ``contact_torque_on_sub``: its
+        :meth:`contact_torque_on_sub_mp_frame` when the caller has it already."""
         R = state.R
         T = self.unpack(state.x)[4]
         f_world = -T[:, None] * R[1:, :, 2]
         f_body = f_world @ R[0]  # rows: R0^T f_i
-        wrench = np.concatenate([f_body.sum(axis=0), np.cross(self._arm, f_body).sum(axis=0)])
+        wrench = np.concatenate([f_body.sum(axis=0), cross(self._arm, f_body).sum(axis=0)])
+        if contact_torque_on_sub is None:
+            contact_torque_on_sub = self.contact_torque_on_sub_mp_frame(state)
         return PlantOutputs(
             thrust_force_world_n=f_world,
             wrench_applied_body=wrench,
             joint_angle_rad=self.joint_angles_rad(state),
-            contact_torque_mp_nm=-self.contact_torque_on_sub_mp_frame(state),
+            contact_torque_mp_nm=-contact_torque_on_sub,
         )
 
     # ---- invariants (used by the tests) --------------------------------------------------

@@ -15,12 +15,13 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from iap.model.types import FloatArray
-from iap.so3 import quat_wxyz_from_matrix
+from iap.so3 import quats_wxyz_from_matrices
 
 if TYPE_CHECKING:
     from iap.allocation.base import Allocation
@@ -44,10 +45,17 @@ class StepFacts:
     out: ControlOutput  # the outer controller's ControlOutput
     alloc: Allocation  # the allocation's result
     disturbance: FloatArray  # (6,) disturbance applied over the last chunk, MP body
-    target_mp: tuple[FloatArray, FloatArray]  # MP-centre target: position m, quaternion
+    target_mp: tuple[FloatArray, FloatArray]  # MP-centre target: position m, attitude (3x3)
     outputs: PlantOutputs  # the plant's outputs at ``state`` (FullPlant.outputs)
     thrust_n: FloatArray  # (n,) each sub-UAV's actual thrust (N)
     bounds: WrenchBounds  # the wrench bounds U (WrenchBounds)
+
+    @cached_property
+    def quats_wxyz(self) -> FloatArray:
+        """(n + 2, 4) the logged attitudes as quaternions (world from body, scalar first):
+        the MP's, the target's, then each sub-UAV's command; one conversion for all."""
+        R = np.concatenate([self.state.R[:1], self.target_mp[1][None], self.alloc.attitude_cmd])
+        return quats_wxyz_from_matrices(R)
 
 
 @dataclass(frozen=True)
@@ -128,7 +136,7 @@ PLATFORM = ColumnGroup(
             "q_{}",
             "",
             "MP attitude quaternion, world from body, scalar first",
-            lambda f: quat_wxyz_from_matrix(_R0(f)),
+            lambda f: f.quats_wxyz[0],
             WXYZ,
         ),
         Column("v_{}_mps", "m/s", "MP centre velocity, world", lambda f: f.v_mp_mps, XYZ),
@@ -170,7 +178,7 @@ SUB_UAV = ColumnGroup(
             "cmd{i}_q_{}",
             "",
             "attitude commanded to sub-UAV i, world from body, scalar first",
-            lambda f, i: quat_wxyz_from_matrix(f.alloc.attitude_cmd[i]),
+            lambda f, i: f.quats_wxyz[2 + i],
             WXYZ,
         ),
     ),
@@ -191,7 +199,7 @@ OUTCOME = ColumnGroup(
             "qd_{}",
             "",
             "target attitude quaternion, world from body",
-            lambda f: f.target_mp[1],
+            lambda f: f.quats_wxyz[1],
             WXYZ,
         ),
         Column(

@@ -68,7 +68,7 @@ from iap.sim.columns import StepFacts, row
 from iap.sim.fault_summary import motor_faults_summary
 from iap.sim.link import IdealLink, SetpointLink, link_from_scenario
 from iap.sim.trajectory_log import TrajectoryLog
-from iap.so3 import E3, matrix_from_rotvec, quat_wxyz_from_matrix
+from iap.so3 import E3, matrix_from_rotvec
 
 if TYPE_CHECKING:
     from iap.allocation.base import Allocation
@@ -222,8 +222,8 @@ class Simulation:
         )
 
     def _mp_target(self, ref: Reference) -> tuple[FloatArray, FloatArray]:
-        """(position, quaternion wxyz) of the MP centre that the reference ``ref`` means."""
-        return ref.p_m - ref.R @ self.model.com_in_mp_m, quat_wxyz_from_matrix(ref.R)
+        """(position m, attitude world from body) of the MP centre that ``ref`` means."""
+        return ref.p_m - ref.R @ self.model.com_in_mp_m, ref.R
 
     def hover_trim(self) -> HoverTrim:
         """The command that holds the platform at rest at its initial pose (the plant's
@@ -328,10 +328,11 @@ class Simulation:
         r.k = k
         t = k * self.dt
         steps = min(self.chunk, r.n_steps - k)
-        if np.any(self.plant.contact_torque_on_sub_mp_frame(r.state)):
+        contact = self.plant.contact_torque_on_sub_mp_frame(r.state)
+        if np.any(contact):
             r.counters.joint_limit_contact_s += steps * self.dt
         if k % self.outer_every == 0:
-            if not self._outer_step(r, t):
+            if not self._outer_step(r, t, contact):
                 return None
             if steps > 0 and self._period_compiles(r, k):
                 return self._compiled_period(r, k)
@@ -340,8 +341,9 @@ class Simulation:
         self._inner_chunk(r, k, t, steps)
         return k + self.chunk
 
-    def _outer_step(self, r: _Run, t: float) -> bool:
-        """Read the state, compute u0, allocate it, command the link, log one row.
+    def _outer_step(self, r: _Run, t: float, contact: FloatArray) -> bool:
+        """Read the state, compute u0, allocate it, command the link, log one row
+        (``contact``: the joint limits' torques now, FullPlant.contact_torque_on_sub_mp_frame).
         False (with the reason counted) when the state has diverged."""
         plant, state = self.plant, r.state
         p_mp, v_mp = plant.mp_position_m(state), plant.mp_velocity_mps(state)
@@ -372,7 +374,7 @@ class Simulation:
             alloc,
             r.disturbance,
             target_mp,
-            plant.outputs(state),
+            plant.outputs(state, contact),
             plant.unpack(state.x)[4],
             self.bounds,
         )
