@@ -83,3 +83,27 @@ def test_minimal_rotation_maps_e3_without_twist(v):
     # least angle: the rotation angle equals the angle between e3 and d
     angle = np.linalg.norm(so3.log_so3(R))
     assert abs(angle - np.arccos(np.clip(d[2], -1, 1))) < 1e-7
+
+
+def _same_bits(a, b) -> bool:
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    return a.shape == b.shape and np.array_equal(a.view(np.int64), b.view(np.int64))
+
+
+def test_batched_quaternions_are_the_single_ones_bit_for_bit():
+    """The log converts its attitudes in one call (iap.sim.columns)."""
+    rng = np.random.default_rng(5)
+    for k in range(200):
+        R = np.array([so3.exp_so3(rng.normal(size=3) * 1.5) for _ in range(1 + k % 8)])
+        if k % 3 == 0:  # one off SO(3): scipy orthogonalises it alone
+            R[-1] += 1e-6 * rng.normal(size=(3, 3))
+        single = np.array([so3.quat_wxyz_from_matrix(Ri) for Ri in R])
+        assert _same_bits(so3.quats_wxyz_from_matrices(R), single)
+
+
+def test_cross_is_numpys_bit_for_bit():
+    rng = np.random.default_rng(6)
+    for shape in [(3,), (6, 3), (2, 4, 3)]:
+        a, b = rng.normal(size=shape), rng.normal(size=shape)
+        assert _same_bits(so3.cross(a, b), np.cross(a, b))
+    assert _same_bits(so3.cross(so3.E3, np.array([0.0, -0.0, 1.0])), np.cross(so3.E3, [0, -0.0, 1]))
