@@ -484,7 +484,12 @@ class Simulation:
         """A compiled period's loop instants on the Python side, in the per-chunk path's
         order: at each instant the state (``R_hist``, ``x_hist``: the kernel's at every
         chunk start), its joint-contact time (the first instant's: counted by
-        :meth:`_step`) and the fault detectors on its telemetry; then the period's end."""
+        :meth:`_step`) and the fault detectors on its telemetry; then the period's end.
+
+        Exact after the fact: a detection's reaction (:meth:`_motor_fault_detected`)
+        changes the allocator, the outer controller and the reference, which act from the
+        next outer step on, and the detectors' own state, updated here in order; nothing
+        the plant or an IdealLink uses inside the period."""
         jT = 9 + 3 * self.model.n  # the thrusts in x
         t_s = r.state.t_s
         for j, k in enumerate(ks):
