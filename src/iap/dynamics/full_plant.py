@@ -26,6 +26,7 @@ import numpy as np
 
 from iap.dynamics import kernel
 from iap.model.platform import PlatformModel
+from iap.so3 import cross
 
 
 @dataclass
@@ -133,7 +134,7 @@ class FullPlant:
 
     def mp_velocity_mps(self, state: PlantState) -> np.ndarray:
         w0 = state.x[6:9]
-        return state.x[3:6] - state.R[0] @ np.cross(w0, self.model.com_in_mp_m)
+        return state.x[3:6] - state.R[0] @ cross(w0, self.model.com_in_mp_m)
 
     def saturate_thrust(self, thrust_cmd_n: np.ndarray) -> np.ndarray:
         return np.clip(thrust_cmd_n, self.model.thrust_min_n, self.model.thrust_max_n)
@@ -142,12 +143,30 @@ class FullPlant:
         """Advance one fixed physics step with RKMK4 (rotations stay on SO(3))."""
         return self.advance(state, u, dt, 1)
 
+    def thrust_targets(
+        self, thrust_cmd_n: np.ndarray, thrust_override_n: np.ndarray | None = None
+    ) -> np.ndarray:
+        """(n,) what each thrust tracks (N): the command saturated, or a failed motor's
+        override (finite entries of ``thrust_override_n``, not saturated)."""
+        T_target = self.saturate_thrust(np.asarray(thrust_cmd_n, dtype=float))
+        if thrust_override_n is not None:
+            failed = np.isfinite(thrust_override_n)
+            T_target[failed] = thrust_override_n[failed]
+        return T_target
+
+    @property
+    def has_lag(self) -> np.ndarray:
+        """(n,) bool: False where a thrust follows its target at once (no motor lag)."""
+        return self._has_lag
+
+    @property
+    def params(self) -> kernel.KernelParams:
+        """The compiled kernel's constant parameters (mass, inertias, limits, lags)."""
+        return self._params
+
     def advance(self, state: PlantState, u: PlantInputs, dt: float, n_steps: int) -> PlantState:
         """Advance ``n_steps`` fixed steps with the inputs held (compiled loop)."""
-        T_target = self.saturate_thrust(np.asarray(u.thrust_cmd_n, dtype=float))
-        if u.thrust_override_n is not None:
-            failed = np.isfinite(u.thrust_override_n)
-            T_target[failed] = u.thrust_override_n[failed]
+        T_target = self.thrust_targets(u.thrust_cmd_n, u.thrust_override_n)
         x = state.x
         if not self._has_lag.all():  # no lag: thrust follows the (saturated) command
             x = x.copy()
@@ -178,17 +197,23 @@ class FullPlant:
         d_z = np.einsum("j,njk->nk", state.R[0][:, 2], state.R[1:])[:, 2]
         return np.arccos(np.clip(d_z, -1.0, 1.0))
 
-    def outputs(self, state: PlantState) -> PlantOutputs:
+    def outputs(
+        self, state: PlantState, contact_torque_on_sub: np.ndarray | None = None
+    ) -> PlantOutputs:
+        """The logged quantities at ``state``; ``contact_torque_on_sub``: its
+        :meth:`contact_torque_on_sub_mp_frame` when the caller has it already."""
         R = state.R
         T = self.unpack(state.x)[4]
         f_world = -T[:, None] * R[1:, :, 2]
         f_body = f_world @ R[0]  # rows: R0^T f_i
-        wrench = np.concatenate([f_body.sum(axis=0), np.cross(self._arm, f_body).sum(axis=0)])
+        wrench = np.concatenate([f_body.sum(axis=0), cross(self._arm, f_body).sum(axis=0)])
+        if contact_torque_on_sub is None:
+            contact_torque_on_sub = self.contact_torque_on_sub_mp_frame(state)
         return PlantOutputs(
             thrust_force_world_n=f_world,
             wrench_applied_body=wrench,
             joint_angle_rad=self.joint_angles_rad(state),
-            contact_torque_mp_nm=-self.contact_torque_on_sub_mp_frame(state),
+            contact_torque_mp_nm=-contact_torque_on_sub,
         )
 
     # ---- invariants (used by the tests) --------------------------------------------------
