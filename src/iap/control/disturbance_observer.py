@@ -14,7 +14,13 @@ velocity and body rate. :class:`WrenchEstimator` keeps
 
   after each step the innovation e = measured - predicted moves the estimate,
       d_F += L m_t e_v / T,   d_T += L M_t e_w / T,   L = 1 - exp(-T / tau_obs),
-  a first-order observer with time constant tau_obs for a constant disturbance. The
+  a first-order observer with time constant tau_obs for a constant disturbance.
+  With a :class:`iap.control.force_split.ForceSplitFilter` the force estimate is
+  instead three parts (a thrust-to-mass error gamma, a world-fixed and a body-fixed
+  force), corrected from the measured disturbance force z = d_F + m_t e_v / T; ``d_F``
+  is then their sum at the latest attitude and applied force, and
+  :meth:`WrenchEstimator.plan_force` and :meth:`WrenchEstimator.plan_mass` give what
+  the MPC predicts with. The
   MPC adds the estimate to its prediction model and the terminal laws subtract it,
   so a constant disturbance leaves no steady offset (the estimate also absorbs what
   the models miss: the lag model's error, a mass or thrust mismatch).
@@ -29,6 +35,7 @@ import numpy.typing as npt
 
 from iap.control.actuator_lag import ActuatorLag
 from iap.control.base import HoverTrim, PlatformState
+from iap.control.force_split import ForceSplitFilter
 from iap.model.types import FloatArray
 from iap.so3 import E3
 
@@ -41,13 +48,16 @@ class WrenchEstimator:
         gravity_mps2: float,
         lag: ActuatorLag,
         observer_time_constant_s: float | None,
+        force_split: ForceSplitFilter | None = None,
     ):
-        """``observer_time_constant_s`` None: no disturbance estimate (stays zero)."""
+        """``observer_time_constant_s`` None: no disturbance estimate (stays zero);
+        ``force_split``: the force estimate in world- and body-fixed parts."""
         self.m, self.M, self.g = mass_kg, np.asarray(inertia_kgm2), gravity_mps2
         self.M_inv = np.linalg.inv(self.M)
         self.tau_F = np.asarray(lag.force_s, dtype=float)
         self.tau_T = np.asarray(lag.torque_s, dtype=float)
         self.tau_obs = observer_time_constant_s
+        self.split = force_split if observer_time_constant_s is not None else None
         self.reset()
 
     def reset(self, trim: HoverTrim | None = None) -> None:
@@ -66,6 +76,22 @@ class WrenchEstimator:
         self.F_c, self.T_c = self.F_a.copy(), self.T_a.copy()
         self._last: PlatformState | None = None
 
+    def plan_force(self, R: FloatArray, mass_apart: bool) -> FloatArray:
+        """The force the MPC adds at its planned attitudes ``R`` (K, 3, 3): (K, 3) world
+        N. Without the split d_F at every stage; with it (d_w + R d_b) / (1 + gamma)
+        when the MPC plans with :meth:`plan_mass` (``mass_apart``), else
+        gamma F_a + d_w + R d_b with the applied force held."""
+        if self.split is None:
+            return np.tile(self.d_F, (len(R), 1))
+        if mass_apart:
+            return self.split.force_world(R) / (1.0 + self.split.gamma)
+        return self.split.gamma * self.F_a + self.split.force_world(R)
+
+    def plan_mass(self) -> float:
+        """The mass the MPC plans with: m_t / (1 + gamma) with the split (the thrust
+        gain and mass errors as one ratio), else m_t."""
+        return self.m if self.split is None else self.m / (1.0 + self.split.gamma)
+
     def commanded(self, F_world: npt.ArrayLike, tau_body: npt.ArrayLike) -> None:
         """The wrench just sent (world force, body torque), held until the next update."""
         self.F_c, self.T_c = np.array(F_world, dtype=float), np.array(tau_body, dtype=float)
@@ -75,6 +101,8 @@ class WrenchEstimator:
         last = self._last
         self._last = state
         if last is None:
+            if self.split is not None:  # the fixed point above, seen at the first attitude
+                self.split.reset(self.d_F, state.R, self.F_a)
             return
         T = state.t_s - last.t_s
         if T <= 0:
@@ -87,7 +115,12 @@ class WrenchEstimator:
         w = last.w_radps
         w_pred = w + T * self.M_inv @ (T_mean + self.d_T - np.cross(w, self.M @ w))
         gain = 1.0 - math.exp(-T / self.tau_obs)
-        self.d_F = self.d_F + gain * self.m * (state.v_mps - v_pred) / T
+        if self.split is None:
+            self.d_F = self.d_F + gain * self.m * (state.v_mps - v_pred) / T
+        else:
+            z = self.d_F + self.m * (state.v_mps - v_pred) / T
+            self.split.update(z, last.R, F_mean, T)
+            self.d_F = self.split.total(state.R, self.F_a)
         self.d_T = self.d_T + gain * self.M @ (state.w_radps - w_pred) / T
 
 

@@ -38,6 +38,7 @@ from iap.control.base import (
     PlatformState,
 )
 from iap.control.disturbance_observer import WrenchEstimator
+from iap.control.force_split import ForceSplitFilter
 from iap.control.geometric import terminal_wrench
 from iap.control.gmpc.acados_solver import H_LOWER, AcadosChannelSolver, FailoverChannelSolver
 from iap.control.gmpc.backend import BackendFactory, ChannelBackend, SolveStatus, StepStatus
@@ -119,12 +120,23 @@ class GmpcController(OuterController):
         self.plan = PlanLimits.from_scenario(scenario, model)
         self.lag = identify_actuator_lag(scenario, model)
         self.with_lag = cfg.actuator_lag
+        split = None
+        if cfg.observer_force_split and self.with_lag:  # the lag model carries d_F
+            split = ForceSplitFilter(
+                self.period_s,
+                cfg.observer_time_constant_s,
+                cfg.observer_force_noise_n,
+                cfg.observer_force_prior_n,
+                cfg.observer_gain_error,
+                self.m * self.g,
+            )
         self.estimator = WrenchEstimator(
             self.m,
             self.M,
             self.g,
             self.lag,
             cfg.observer_time_constant_s if cfg.disturbance_observer else None,
+            split,
         )
         self.rot_ocp = rotational_ocp(lag=self.with_lag)
         W = self.plan.producible
@@ -132,6 +144,12 @@ class GmpcController(OuterController):
         self.trans_ocp = translational_ocp(
             len(self.plan.obstacles), self.frame, self.n_w, lag=self.with_lag
         )
+        # the translational parameters carry the planned attitude: U in the body frame,
+        # or the force estimate's body-fixed part (set after the rotational solve)
+        self._plan_in_trans = self.frame == "body" or self.estimator.split is not None
+        # ... and the mass m_t / (1 + gamma) (U in the body frame is set about m_t's
+        # hover, so there the thrust-to-mass error stays in the force)
+        self._plan_mass = self.frame == "world" and self.estimator.split is not None
         self._rows = self._row_layout()
         self._use_terminal_sets(*terminal_sets(scenario, model, self.plan, target))
         t0 = time.perf_counter()
@@ -294,7 +312,6 @@ class GmpcController(OuterController):
             eps_r=self.eps_r,
         )
         self._fixed_trans: dict[str, npt.ArrayLike] = dict(
-            m=self.m,
             g=self.g,
             dt=dt,
             k3=self.gains.k3_per_s,
@@ -302,6 +319,8 @@ class GmpcController(OuterController):
             h22=cfg.weights.h22,
             eps_t=self.eps_t,
         )
+        if not self._plan_mass:
+            self._fixed_trans["m"] = self.m
         if self.frame == "body":
             self._fixed_trans.update(F_h_max=Fh, F_z_max=Fz)
         if self.with_lag:
@@ -490,13 +509,22 @@ class GmpcController(OuterController):
         self._F_prev = self.estimator.F_a.copy()
 
     def _trans_params(
-        self, refs: Sequence[Reference], R_body: FloatArray | None = None
+        self, refs: Sequence[Reference], R_plan: FloatArray | None = None
     ) -> FloatArray:
         """(len(refs), np): the translational parameters of the stages ``refs`` cover
-        (``R_body``: their planned attitudes, (len, 9) row-major, U in the body frame)."""
-        extra: dict[str, FloatArray] = {} if R_body is None else {"R_body": R_body}
-        if self.with_lag:
-            extra["d_F"] = self.estimator.d_F
+        (``R_plan``: their planned attitudes, (len, 9) row-major: U's bounds in the body
+        frame, the force estimate's body-fixed part turned with the MP)."""
+        extra: dict[str, FloatArray] = {}
+        if R_plan is not None and self.frame == "body":
+            extra["R_body"] = R_plan
+        est = self.estimator
+        if self.with_lag and est.split is None:
+            extra["d_F"] = est.d_F
+        elif self.with_lag:
+            assert R_plan is not None  # _plan_in_trans: set after the rotational solve
+            extra["d_F"] = est.plan_force(R_plan.reshape(-1, 3, 3), self._plan_mass)
+            if self._plan_mass:
+                extra["m"] = np.array([est.plan_mass()])
         return self._trans_params_base.pack_stages(
             len(refs),
             p_ref=np.array([r.p_m for r in refs]),
@@ -530,9 +558,9 @@ class GmpcController(OuterController):
     def _set_trans_params(
         self, refs: list[Reference], X_rot_plan: FloatArray | None = None
     ) -> None:
-        """Every stage; with U in the body frame, the planned attitude goes along."""
-        R_body = None if X_rot_plan is None else X_rot_plan[: len(refs), 0:9]
-        P = self._trans_params(refs, R_body)
+        """Every stage, with the planned attitude where it is needed (_plan_in_trans)."""
+        R_plan = None if X_rot_plan is None else X_rot_plan[: len(refs), 0:9]
+        P = self._trans_params(refs, R_plan)
         for i in range(len(refs)):
             self.trans.set_params(i, P[i])
 
@@ -623,7 +651,7 @@ class GmpcController(OuterController):
         unchanged = self._reference_unchanged(refs) and self.estimator.tau_obs is None
         if not unchanged:
             self._set_rot_params(refs)
-        if self.frame == "world":
+        if not self._plan_in_trans:
             if unchanged:  # only F_prev, a stage-0 parameter, changed
                 self.trans.set_params(0, self._trans_params(refs[:1])[0])
             else:
@@ -638,10 +666,10 @@ class GmpcController(OuterController):
         iters = self.cfg.first_step_sqp_iterations if first else self.cfg.iterations_per_step
         status_r = self._iterate(self.rot, iters)
         X_r, U_r = self.rot.get_iterate()  # read once: the plan below and the warm start
-        if self.frame == "body" or self.n_w:  # force bounds need the attitude just planned
+        if self._plan_in_trans or self.n_w:  # these need the attitude just planned
             X_rot_plan = X_r.copy()
             X_rot_plan[0, 0:9] = R.ravel()  # stage 0: the measured attitude
-            if self.frame == "body":
+            if self._plan_in_trans:
                 self._set_trans_params(refs, X_rot_plan)
             if self.n_w:
                 self._set_producible_rows(X_rot_plan)
@@ -763,6 +791,7 @@ class GmpcController(OuterController):
             "disturbance_estimate_final": {
                 "force_world_n": self.estimator.d_F.tolist(),
                 "torque_body_nm": self.estimator.d_T.tolist(),
+                **_split_parts(self.estimator),
             },
         }
 
@@ -771,6 +800,17 @@ def _estimate_columns(est: WrenchEstimator) -> dict[str, float]:
     """The observer's estimate for the log (world force, body torque)."""
     names = ("dhat_fx_n", "dhat_fy_n", "dhat_fz_n", "dhat_tx_nm", "dhat_ty_nm", "dhat_tz_nm")
     return dict(zip(names, (*est.d_F, *est.d_T), strict=True))
+
+
+def _split_parts(est: WrenchEstimator) -> dict[str, float | list[float]]:
+    """The force estimate's parts (gamma; world- and body-fixed N), with the split."""
+    if est.split is None:
+        return {}
+    return {
+        "thrust_to_mass_error": est.split.gamma,
+        "force_world_fixed_part_n": est.split.world_part.tolist(),
+        "force_body_fixed_part_n": est.split.body_part.tolist(),
+    }
 
 
 def _commanded_bounds(bounds: WrenchBounds, thrust_gain_max: float) -> WrenchBounds:

@@ -14,7 +14,9 @@ Margins: U's force bounds shrink by the margin the command's lead on the applied
 force needs (:func:`lead_margin_n`); U's force and torque bounds are divided by the
 declared thrust_gain_max (the sub-UAVs may apply up to that much more than commanded:
 their spec; 1 by default, a campaign with ``mismatch`` declares its sampled range);
-speed_margin_mps and force_margin are extra hand-set margins (0 by default).
+speed_margin_mps keeps the plan 0.03 m/s under v_max by default (the observer's lag
+under model mismatch and gusts, measured: settings.py) and force_margin is an extra
+hand-set margin (0 by default).
 Obstacles grow by obstacle_margin_m plus |w_c| (the MPC plans the system's centre of
 mass; the MP centre is |w_c| from it).
 """

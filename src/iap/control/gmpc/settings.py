@@ -95,11 +95,37 @@ class GmpcConfig(StrictModel):
     observer_time_constant_s: Annotated[
         PositiveFloat, Field(description="Time constant of the disturbance observer [s]")
     ] = 0.3
-    # Extra margins the plan keeps inside the limits, by hand (0: none; the lag model
-    # and the lead margin replace the old 0.12 m/s and 5 %):
+    # The force estimate as a thrust-to-mass error, a world-fixed and a body-fixed part
+    # (iap.control.force_split), predicted over the horizon with the planned attitudes
+    # and force (False: one world-frame force held constant over the horizon).
+    observer_force_split: Annotated[
+        StrictBool,
+        Field(description="Estimate gain error, world- and body-fixed force apart"),
+    ] = True
+    observer_force_noise_n: Annotated[
+        PositiveFloat,
+        Field(description="Noise of the measured disturbance force, std per axis [N]"),
+    ] = 0.5
+    observer_force_prior_n: Annotated[
+        PositiveFloat,
+        Field(description="Prior std of each part of the disturbance force, per axis [N]"),
+    ] = 2.0
+    observer_gain_error: Annotated[
+        PositiveFloat,
+        Field(
+            description=(
+                "Prior std of the thrust-to-mass error k m_t / m_p - 1 (thrust-gain and "
+                "mass tolerance) [-]"
+            )
+        ),
+    ] = 0.15
+    # Margins the plan keeps inside the limits (the lag model and the lead margin
+    # replace the old 0.12 m/s and 5 %). The speed keeps 0.03 m/s: with model mismatch
+    # and gusts the observer's lag lets the platform overshoot the planned speed by up
+    # to 0.031 m/s (100 mismatch-campaign starts, docs/campaigns.md); 0 for none.
     speed_margin_mps: Annotated[
         NonNegFloat, Field(description="The MPC plans with v_max minus this [m/s]")
-    ] = 0.0
+    ] = 0.03
     force_margin: Annotated[
         Annotated[float, Strict(), Field(ge=0.0, lt=1.0)],
         Field(description="Fraction of F_m,h and F_m,z kept as margin [-]"),
