@@ -51,7 +51,8 @@ class WrenchEstimator:
         force_split: ForceSplitFilter | None = None,
     ):
         """``observer_time_constant_s`` None: no disturbance estimate (stays zero);
-        ``force_split``: the force estimate in world- and body-fixed parts."""
+        ``force_split``: the force estimate as a thrust-to-mass error, a world-fixed and
+        a body-fixed part (:mod:`iap.control.force_split`)."""
         self.m, self.M, self.g = mass_kg, np.asarray(inertia_kgm2), gravity_mps2
         self.M_inv = np.linalg.inv(self.M)
         self.tau_F = np.asarray(lag.force_s, dtype=float)
