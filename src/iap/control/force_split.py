@@ -53,7 +53,7 @@ class ForceSplitFilter:
         gain = 1.0 - np.exp(-period_s / time_constant_s)
         self.r = noise_n**2
         self.q_per_s = self.r * gain**2 / (3.0 * (1.0 - gain)) / period_s
-        self._q_scale = np.array([1.0 / weight_n**2] + [1.0] * 6)
+        self._q_diag = np.diag([1.0 / weight_n**2] + [1.0] * 6)  # Q / q, built once
         self.prior_var = np.diag([gain_prior**2] + [prior_n**2] * 6)
         self.reset(None, None, None)
 
@@ -94,7 +94,7 @@ class ForceSplitFilter:
     ) -> None:
         """One measured force ``z_world_n`` over ``dt_s`` at attitude ``R`` with the
         mean applied force ``F_world_n``."""
-        self.P = self.P + self.q_per_s * dt_s * np.diag(self._q_scale)
+        self.P = self.P + self.q_per_s * dt_s * self._q_diag
         self._condition(z_world_n, R, F_world_n, self.r)
 
     def _condition(self, z: FloatArray, R: FloatArray, F: FloatArray, noise_var: float) -> None:
