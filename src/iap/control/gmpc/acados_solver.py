@@ -132,7 +132,8 @@ def _acados_ocp(ch: ChannelOcp, horizon: int, name: str, export_dir: Path, hpipm
         c.idxsg_e = np.arange(ch.ng_e)
     if ch.bx_idx:
         c.idxbx = np.array(ch.bx_idx)
-        c.lbx, c.ubx = -2 * np.ones(len(ch.bx_idx)), 2 * np.ones(len(ch.bx_idx))
+        # open until the controller sets them (each is a cosine or a rate in rad/s)
+        c.lbx, c.ubx = -1e3 * np.ones(len(ch.bx_idx)), 1e3 * np.ones(len(ch.bx_idx))
         c.idxsbx = np.arange(len(ch.bx_idx))
         c.idxbx_e = np.array(ch.bx_idx)
         c.lbx_e, c.ubx_e = c.lbx.copy(), c.ubx.copy()

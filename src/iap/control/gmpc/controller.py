@@ -231,7 +231,8 @@ class GmpcController(OuterController):
 
     def _configure_rot(self) -> None:
         """The rotational channel's weights (Proposition 1), U's torque bound tau_m
-        (N m: box and polytope rows) and the soft tilt bound e3^T R e3 >= cos(tilt_max)."""
+        (N m: box and polytope rows), the soft tilt bound e3^T R e3 >= cos(tilt_max)
+        and the soft roll and pitch rate bound (plan.tilt_rate_bound_radps)."""
         cfg, N, dt, r = self.cfg, self.N, self.dt, self.rot
         W_r, W_r_e = rotational_weights(cfg.weights, dt, self.terminal_r.weight_scale)
         ws, wt = cfg.state_slack_weight, cfg.terminal_slack_weight
@@ -240,6 +241,9 @@ class GmpcController(OuterController):
         tau_normals, tau_bounds = ball_polytope(N_TORQUE_FACETS, tau)
         self._tau_polytope = (tau_normals, tau_bounds)
         C_r, D_r, ug_r = self._rot_rows(tau_normals, tau_bounds)
+        # soft state bounds (bx_idx): the tilt's cosine, then |w_x|, |w_y| (1e3: open)
+        w_tilt = min(self.plan.tilt_rate_radps, 1e3)
+        lbx, ubx = np.array([cos_tilt, -w_tilt, -w_tilt]), np.array([2.0, w_tilt, w_tilt])
         for i in range(N):
             r.set_cost(i, "W", W_r)
             r.set_constraint(i, "lbu", -tau * np.ones(3))
@@ -253,15 +257,15 @@ class GmpcController(OuterController):
             r.set_constraint(i, "ug", ug_i)
             r.set_constraint(i, "lg", H_LOWER * np.ones(self.rot_ocp.ng))
             if i > 0:
-                r.set_constraint(i, "lbx", np.array([cos_tilt]))
-                r.set_constraint(i, "ubx", np.array([2.0]))
+                r.set_constraint(i, "lbx", lbx)
+                r.set_constraint(i, "ubx", ubx)
                 for f in ("zl", "zu", "Zl", "Zu"):
-                    r.set_cost(i, f, ws * dt * np.ones(1))
+                    r.set_cost(i, f, ws * dt * np.ones(len(lbx)))
         r.set_cost(N, "W", W_r_e)
-        r.set_constraint(N, "lbx", np.array([cos_tilt]))
-        r.set_constraint(N, "ubx", np.array([2.0]))
+        r.set_constraint(N, "lbx", lbx)
+        r.set_constraint(N, "ubx", ubx)
         for f in ("zl", "zu", "Zl", "Zu"):
-            r.set_cost(N, f, np.array([ws, wt]))
+            r.set_cost(N, f, np.array([*(ws * np.ones(len(lbx))), wt]))
 
     def _configure_trans(self) -> None:
         """The translational channel's weights (Proposition 2), U's force box (N; in

@@ -37,7 +37,7 @@ from iap.control.gmpc.problem import (
     N_TORQUE_FACETS,
     rotational_ocp,
 )
-from iap.control.gmpc.settings import geometric_gains, gmpc_settings
+from iap.control.gmpc.settings import geometric_gains, gmpc_settings, outer_rate_hz
 from iap.control.gmpc.terminal import (
     TerminalSet,
     rotational_terminal_set,
@@ -72,6 +72,7 @@ class PlanLimits:
     producible_note: str = ""  # why there is no W_in, if there is none
     force_lead_n: float = math.inf  # |F_cmd - F_applied|_inf bound (with the lag model)
     lead_margin_n: float = 0.0  # U's force bounds shrink by this (the lead's arc effect)
+    tilt_rate_radps: float = math.inf  # |w_x|, |w_y| bound (body; tilt_rate_bound_radps)
 
     @classmethod
     def from_scenario(cls, scenario: Scenario, model: PlatformModel) -> PlanLimits:
@@ -103,6 +104,7 @@ class PlanLimits:
             producible_note=note,
             force_lead_n=lead,
             lead_margin_n=margin,
+            tilt_rate_radps=tilt_rate_bound_radps(scenario),
         )
 
     def describe(self) -> str:
@@ -115,7 +117,8 @@ class PlanLimits:
             f"plan: speed {self.speed_mps:.3f} m/s, force F_h {self.force_h_n:.3f} N, "
             f"F_z {self.force_z_n:.3f} N (lead margin {self.lead_margin_n:.3f} N, command "
             f"lead on the applied force <= {self.force_lead_n:g} N per axis), torque "
-            f"{self.torque_nm:.3f} N m; {w}"
+            f"{self.torque_nm:.3f} N m, roll and pitch rates {self.tilt_rate_radps:.3f} rad/s; "
+            f"{w}"
         )
 
     def inscribed(self) -> tuple[float, float, float]:
@@ -125,6 +128,34 @@ class PlanLimits:
             float(disc_polygon(N_FORCE_SIDES, self.force_h_n)[1][0]),
             float(ball_polytope(N_TORQUE_FACETS, self.torque_nm)[1][0]),
         )
+
+
+def tilt_rate_bound_radps(scenario: Scenario) -> float:
+    """The plan's bound on the MP's roll and pitch rates (rad/s, body axes).
+
+    A sub-UAV that the allocation holds at its narrowed joint cone has a command fixed
+    in the MP frame, so its world attitude command turns with the MP. Its attitude
+    loop (``[sub_uav_control]``, a PD law on SO(3) with k_R = w_n^2, k_w = 2 zeta w_n
+    and no rate feed-forward) follows a command turning at a constant rate W with the
+    steady error W k_w / k_R = 2 zeta W / w_n, and the outer loop's zero-order hold
+    adds up to W T (T = 1 / rate_hz): its thrust axis trails its command, outwards
+    when the MP turns away from it, by at most W (2 zeta / w_n + T). Keeping that
+    inside the cone margin m (``allocation.cone_margin_deg``) gives
+        W_max = m / (2 zeta / w_n + T)
+    (paper-flight: 3 deg / (72 + 20) ms = 0.57 rad/s). A yaw rate turns the command
+    about the MP's z axis and leaves its joint angle, so only roll and pitch are
+    bounded. ``[controller.gmpc] tilt_rate_max_radps`` overrides it; no margin, no
+    bound (inf).
+    """
+    cfg = gmpc_settings(scenario)
+    if cfg.tilt_rate_max_radps is not None:
+        return float(cfg.tilt_rate_max_radps)
+    margin_rad = math.radians(scenario.allocation.cone_margin_deg)
+    if margin_rad <= 0.0:
+        return math.inf
+    sub = scenario.sub_uav_control
+    trail_s = 2.0 * sub.damping_ratio / sub.natural_frequency_radps + 1.0 / outer_rate_hz(scenario)
+    return margin_rad / trail_s
 
 
 def lead_margin_n(model: PlatformModel, lead_n: float, force_vertical_max_n: float) -> float:
@@ -209,6 +240,7 @@ def terminal_sets(
         max(tilt_rad(r.R) for r in refs),
         ref_rates=[(r.w_radps, r.dw_radps2) for r in refs[::step]],
         x_next=rotational_ocp(disturbance=False, lag=False).fn("x_next"),
+        tilt_rate_max_radps=plan.tilt_rate_radps,
     )
     scale = terminal_force_scale(scenario, model, plan, [r.R for r in refs[::step]], rot)
     obstacle_d = tuple(

@@ -38,6 +38,7 @@ linear in (x, u), so every SQP-RTI step enforces them exactly:
     hard: ||tau|| <= tau_m (N_TORQUE_FACETS facets), the horizontal-force disc of U
           (N_FORCE_SIDES sides; world frame) and the vertical bound (box);
     soft: ||v|| <= v_max (N_SPEED_FACETS facets), tilt e3^T R0 e3 >= cos(tilt_max),
+          |w0_x|, |w0_y| <= the tilt-rate bound (plan.tilt_rate_bound_radps),
           1 - |p - c_j|^2 / rho_j^2 <= 0 per sphere obstacle (rho_j = radius + margin;
           its linearisation is a half-space outside the sphere, so each QP is safe),
           terminal sqrt(V / eps) <= 1 for each channel (Omega_r, Omega_t).
@@ -71,6 +72,7 @@ NX_ROT_LAG = 15  # (R0, w0, tau_a): with the actuator lag
 N_LEAD_ROWS = 6  # +-(F - F_a) <= lead per world axis; +-(tau - tau_a) <= lead per body axis
 N_TORQUE_FACETS, N_SPEED_FACETS, N_FORCE_SIDES = 42, 32, 16
 TILT_STATE_INDEX = 8  # R0[2, 2] = e3^T R0 e3 in the row-major state
+TILT_RATE_STATE_INDICES = (9, 10)  # w0's roll and pitch components (body, rad/s)
 
 
 def hat_sx(v: ca.SX) -> ca.SX:
@@ -217,7 +219,7 @@ def rotational_ocp(disturbance: bool = True, lag: bool = True) -> ChannelOcp:
         [],
         h_e,
         [0],
-        bx_idx=[TILT_STATE_INDEX],
+        bx_idx=[TILT_STATE_INDEX, *TILT_RATE_STATE_INDICES],
         ng=N_TORQUE_FACETS * (2 if lag else 1) + (N_LEAD_ROWS if lag else 0),
     )
 

@@ -126,6 +126,18 @@ class GmpcConfig(StrictModel):
     speed_margin_mps: Annotated[
         NonNegFloat, Field(description="The MPC plans with v_max minus this [m/s]")
     ] = 0.03
+    # The plan bounds the MP's roll and pitch rates, so that a sub-UAV held at its
+    # narrowed joint cone does not trail the turning MP onto its stop; null: derived
+    # from the cone margin and the sub-UAV loop (plan.tilt_rate_bound_radps).
+    tilt_rate_max_radps: Annotated[
+        PositiveFloat | None,
+        Field(
+            description=(
+                "Bound on the MP's roll and pitch rates in the plan (soft); null = derived "
+                "from allocation.cone_margin_deg and the sub-UAV loop [rad/s]"
+            )
+        ),
+    ] = None
     force_margin: Annotated[
         Annotated[float, Strict(), Field(ge=0.0, lt=1.0)],
         Field(description="Fraction of F_m,h and F_m,z kept as margin [-]"),

@@ -3,7 +3,7 @@
 The paper's levels epsilon_r, epsilon_t depend on constants L1, L2 it never defines
 (PAPER-NOTES). Here they are computed for the scenario as the largest sublevel sets of
 V_r, V_t on which the terminal laws (10), (14) keep the input in U and the state
-inside its bounds (speed, tilt, obstacles), and then certified on samples:
+inside its bounds (speed, tilt, roll and pitch rate, obstacles), and then certified on samples:
 
 - translational (linear closed loop): exact. Per axis the closed loop of (13)-(14) is
   d/dt (p_e, v_e) = (v_e - k3 p_e, -k4 v_e) with dF = m_t (k3^2 p_e - (k3 + k4) v_e),
@@ -207,12 +207,14 @@ def rotational_terminal_set(
     ref_rates: Sequence[tuple[FloatArray, FloatArray]] | None = None,
     x_next: ca.Function | None = None,
     seed: int = 0,
+    tilt_rate_max_radps: float = math.inf,
 ) -> TerminalSet:
     """Omega_r of Proposition 1, by bisection on sampled torques, then certified.
 
     ``ref_rates``: (w_ref, dw_ref) pairs sampled along the reference (constant
     reference: None). ``x_next``: the MPC's discrete rotational model (CasADi Function
     of (x, u, p) -> x+), for the zero-order-hold decrease check.
+    ``tilt_rate_max_radps``: the plan's bound on |w_x|, |w_y| (:func:`rate_level`).
     """
     rng = np.random.default_rng(seed)
     ref_rates = ref_rates or [(np.zeros(3), np.zeros(3))]
@@ -220,6 +222,8 @@ def rotational_terminal_set(
     # the tilt bound: |phi| <= tilt_max - tilt of the reference (tilt is 1-Lipschitz)
     theta_max = tilt_max_rad - ref_tilt_max_rad
     eps_tilt = 1 - math.cos(min(max(theta_max, 0.0), math.pi))
+    w_ref_max = max(float(np.linalg.norm(w_ref)) for w_ref, _ in ref_rates)
+    eps_rate = rate_level(tilt_rate_max_radps, k1, h11, w_ref_max)
 
     def excess(eps: float, n: int) -> float:
         worst = -math.inf
@@ -232,8 +236,8 @@ def rotational_terminal_set(
         return worst
 
     n_bisect = max(200, N_SAMPLES // (4 * len(ref_rates)))
-    lo, hi = 0.0, eps_tilt
-    limited_by = "tilt"
+    lo, hi = 0.0, min(eps_tilt, eps_rate)
+    limited_by = "tilt" if eps_tilt <= eps_rate else "tilt rate"
     if excess(hi, n_bisect) > -0.02 * torque_max_nm:
         limited_by = "torque"
         for _ in range(30):
@@ -283,6 +287,34 @@ def rotational_terminal_set(
     max_dec = float(np.max(N_r - c * minus_vdot))
     max_dec_d = float(np.max(dt * N_r - c * drop)) if drop is not None else -math.inf
     return TerminalSet("rotational", eps, c, limited_by, max_exc, max_dec, max_dec_d, n_samples=n)
+
+
+def rate_level(rate_max_radps: float, k1: float, h11: float, w_ref_max: float) -> float:
+    """The largest level eps of Omega_r = {1 - cos(phi) + h11/2 |w - w_d|^2 <= eps}
+    on which every body rate stays within ``rate_max_radps`` (inf: no bound).
+
+    On Omega_r, w = w_d + w_e with w_d = -k1 e_R + R_e^T w_ref (9), |e_R| = sin(phi),
+    so |w| <= k1 sin(phi) + |w_ref| + |w_e| with 1 - cos(phi) <= eps and
+    h11/2 |w_e|^2 <= eps: |w| <= k1 sqrt(eps (2 - eps)) + sqrt(2 eps / h11) + |w_ref|
+    (for eps <= 1; sin(phi) <= 1 beyond), increasing in eps, solved by bisection.
+    0 when the reference itself turns faster than the bound.
+    """
+    if not math.isfinite(rate_max_radps):
+        return math.inf
+    if w_ref_max >= rate_max_radps:
+        return 0.0
+
+    def sup_rate(eps: float) -> float:
+        sin_phi = math.sqrt(eps * (2.0 - eps)) if eps < 1.0 else 1.0
+        return k1 * sin_phi + math.sqrt(2.0 * eps / h11) + w_ref_max
+
+    lo, hi = 0.0, 2.0
+    if sup_rate(hi) <= rate_max_radps:
+        return math.inf
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if sup_rate(mid) <= rate_max_radps else (lo, mid)
+    return lo
 
 
 def _discrete_V_next(
