@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from iap.analysis.runner import simulate
 from iap.campaign.sampling import CampaignSpec, build_run
@@ -55,12 +56,12 @@ def test_the_rate_bound_is_the_cone_margin_over_the_sub_uav_trail():
 
 def test_every_rate_on_the_terminal_set_is_inside_the_bound():
     """Sample Omega_r's boundary at the level rate_level returns (rates w = -k1 e_R +
-    R_e^T w_ref + w_e, the attitude error and w_e splitting the level at random):
-    no sample exceeds the bound, and the largest comes close to it (the bound is tight
-    to the triangle inequality, not loose by a factor)."""
+    R_e^T w_ref + w_e, the attitude error and w_e splitting the level at random): no
+    sample's roll and pitch rate exceeds the bound, and the largest comes close to it
+    (the bound is the triangle inequality's, not loose by a factor)."""
     k1, h11, w_ref = 2.5, 1.0, np.array([0.0, 0.1, 0.0])
     bound = 0.57
-    eps = rate_level(bound, k1, h11, float(np.linalg.norm(w_ref)))
+    eps = rate_level(bound, k1, h11, 0.1, 0.1)
     assert 0 < eps < 1
     rng = np.random.default_rng(0)
     share = rng.uniform(0, 1, 20000)
@@ -71,9 +72,11 @@ def test_every_rate_on_the_terminal_set_is_inside_the_bound():
     w_e_dir /= np.linalg.norm(w_e_dir, axis=1)[:, None]
     w_e = w_e_dir * np.sqrt(2 * (1 - share) * eps / h11)[:, None]
     e_R = np.sin(phi)[:, None] * axis
-    w = -k1 * e_R + w_ref + w_e  # |R_e^T w_ref| = |w_ref|: its direction kept
-    rates = np.linalg.norm(w, axis=1)
+    R_e_T = Rotation.from_rotvec(-phi[:, None] * axis).as_matrix()
+    w = -k1 * e_R + R_e_T @ w_ref + w_e
+    rates = np.hypot(w[:, 0], w[:, 1])
     assert rates.max() <= bound + 1e-12
-    assert rates.max() >= 0.8 * bound
-    assert rate_level(math.inf, k1, h11, 0.0) == math.inf
-    assert rate_level(0.05, k1, h11, 0.1) == 0.0
+    assert rates.max() >= 0.7 * bound
+    assert rate_level(math.inf, k1, h11, 0.0, 0.0) == math.inf
+    assert rate_level(0.05, k1, h11, 0.1, 0.1) == 0.0
+    assert rate_level(0.57, k1, h11, 2.0, 0.0) > 0  # a fast yaw alone leaves room

@@ -106,6 +106,15 @@ BAD_FILES = [
         edit("[sub_uav_control]", GAINS_TINY, base=builtin_text("paper-flight")),
         r"'controller\.geometric': expected gains for which gmpc's terminal sets exist",
     ),
+    (
+        "gmpc with a rate bound below the reference's rate",
+        builtin_text("track-6d").replace(
+            "[sub_uav_control]",
+            "[controller.gmpc]\ntilt_rate_max_radps = 0.01\n\n[sub_uav_control]",
+        ),
+        r"'controller\.gmpc\.tilt_rate_max_radps': expected a roll and pitch rate bound above "
+        r"the reference's 0\.\d+ rad/s .*got 0\.01",
+    ),
 ]
 
 

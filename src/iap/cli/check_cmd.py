@@ -38,6 +38,12 @@ def gmpc_terminal_sets(sc, model, source: str, console: Console | None = None) -
     try:
         target = reference_from_scenario(sc, model.com_in_mp_m)
         return tuple(terminal_sets(sc, model, PlanLimits.from_scenario(sc, model), target))
+    except ScenarioError as err:  # a gmpc setting the scenario cannot fly (its field named)
+        if sc.controller.kind == "gmpc":
+            raise ScenarioError(err.field, err.expected, err.got, source) from err
+        if console is not None:
+            console.print(f"warning: gmpc cannot plan here: {err}", markup=False, soft_wrap=True)
+        return ()
     except IapError as err:  # no producible set: the sub-UAVs cannot hold hover with U's torques
         if console is not None:
             console.print(f"warning: gmpc cannot plan here: {err}", markup=False, soft_wrap=True)

@@ -43,7 +43,7 @@ from iap.control.gmpc.terminal import (
     rotational_terminal_set,
     translational_terminal_set,
 )
-from iap.errors import IapError
+from iap.errors import IapError, ScenarioError
 from iap.model.producible_set import (
     ProducibleSet,
     compute_producible_set,
@@ -229,6 +229,14 @@ def terminal_sets(
     acc = np.array([r.a_mps2 for r in refs])
     v_in, fh_in, tau_in = plan.inscribed()
     step = max(1, len(refs) // 20)
+    ref_tilt_rate = max(float(np.hypot(r.w_radps[0], r.w_radps[1])) for r in refs)
+    if ref_tilt_rate >= plan.tilt_rate_radps:
+        raise ScenarioError(
+            "controller.gmpc.tilt_rate_max_radps",
+            f"a roll and pitch rate bound above the reference's {ref_tilt_rate:.3f} rad/s "
+            "(null derives it from allocation.cone_margin_deg and [sub_uav_control])",
+            round(plan.tilt_rate_radps, 6),
+        )
     rot = rotational_terminal_set(
         model.inertia_total_kgm2,
         g.k1_per_s,

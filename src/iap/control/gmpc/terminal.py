@@ -223,7 +223,8 @@ def rotational_terminal_set(
     theta_max = tilt_max_rad - ref_tilt_max_rad
     eps_tilt = 1 - math.cos(min(max(theta_max, 0.0), math.pi))
     w_ref_max = max(float(np.linalg.norm(w_ref)) for w_ref, _ in ref_rates)
-    eps_rate = rate_level(tilt_rate_max_radps, k1, h11, w_ref_max)
+    w_ref_tilt_max = max(float(np.hypot(w_ref[0], w_ref[1])) for w_ref, _ in ref_rates)
+    eps_rate = rate_level(tilt_rate_max_radps, k1, h11, w_ref_max, w_ref_tilt_max)
 
     def excess(eps: float, n: int) -> float:
         worst = -math.inf
@@ -289,24 +290,35 @@ def rotational_terminal_set(
     return TerminalSet("rotational", eps, c, limited_by, max_exc, max_dec, max_dec_d, n_samples=n)
 
 
-def rate_level(rate_max_radps: float, k1: float, h11: float, w_ref_max: float) -> float:
+def rate_level(
+    rate_max_radps: float, k1: float, h11: float, w_ref_max: float, w_ref_tilt_max: float
+) -> float:
     """The largest level eps of Omega_r = {1 - cos(phi) + h11/2 |w - w_d|^2 <= eps}
-    on which every body rate stays within ``rate_max_radps`` (inf: no bound).
+    on which the roll and pitch rates |(w_x, w_y)| stay within ``rate_max_radps``
+    (inf: no bound), for references turning at most at ``w_ref_max`` (rad/s, |w_ref|)
+    with at most ``w_ref_tilt_max`` in roll and pitch.
 
     On Omega_r, w = w_d + w_e with w_d = -k1 e_R + R_e^T w_ref (9), |e_R| = sin(phi),
-    so |w| <= k1 sin(phi) + |w_ref| + |w_e| with 1 - cos(phi) <= eps and
-    h11/2 |w_e|^2 <= eps: |w| <= k1 sqrt(eps (2 - eps)) + sqrt(2 eps / h11) + |w_ref|
-    (for eps <= 1; sin(phi) <= 1 beyond), increasing in eps, solved by bisection.
-    0 when the reference itself turns faster than the bound.
+    R_e^T w_ref = w_ref - sin(phi) a x w_ref + (1 - cos(phi)) a x (a x w_ref) (a the
+    axis), 1 - cos(phi) <= eps and h11/2 |w_e|^2 <= eps, so
+        |(w_x, w_y)| <= (k1 + |w_ref|) sin(phi) + |w_ref| eps + sqrt(2 eps / h11)
+                        + |(w_ref,x, w_ref,y)|
+    with sin(phi) <= sqrt(eps (2 - eps)) (1 beyond eps = 1): increasing in eps, solved
+    by bisection. 0 when the reference itself turns as fast as the bound.
     """
     if not math.isfinite(rate_max_radps):
         return math.inf
-    if w_ref_max >= rate_max_radps:
+    if w_ref_tilt_max >= rate_max_radps:
         return 0.0
 
     def sup_rate(eps: float) -> float:
         sin_phi = math.sqrt(eps * (2.0 - eps)) if eps < 1.0 else 1.0
-        return k1 * sin_phi + math.sqrt(2.0 * eps / h11) + w_ref_max
+        return (
+            (k1 + w_ref_max) * sin_phi
+            + w_ref_max * eps
+            + math.sqrt(2.0 * eps / h11)
+            + w_ref_tilt_max
+        )
 
     lo, hi = 0.0, 2.0
     if sup_rate(hi) <= rate_max_radps:
