@@ -208,7 +208,10 @@ def test_unknown_controller_and_debug_traceback(tmp_path, capsys):
 
 def test_ctrl_c_writes_an_interrupted_summary_and_exits_130(tmp_path):
     out = tmp_path / "o"
-    args = ["run", "paper-flight", "--controller", "geometric", "--duration", "600"]
+    # the longest flight a scenario allows, so that it cannot end before the signal
+    # even on a loaded machine (it ended first once, at 600 s, in a fresh clone with the
+    # numba caches cold and four other processes on two cores)
+    args = ["run", "paper-flight", "--controller", "geometric", "--duration", "3600"]
     proc = subprocess.Popen(
         [sys.executable, "-m", "iap.cli.app", *args, "--out", str(out), "--no-plots"],
         stdout=subprocess.PIPE,
@@ -227,7 +230,7 @@ def test_ctrl_c_writes_an_interrupted_summary_and_exits_130(tmp_path):
     s = json.loads((out / "summary.json").read_text())
     assert s["status"] == "interrupted" and not s["converged"]
     assert s["message"].startswith("interrupted (Ctrl-C) at t = ")
-    assert 0.0 < s["simulated_s"] < 600.0 and "Traceback" not in err
+    assert 0.0 < s["simulated_s"] < 3600.0 and "Traceback" not in err
 
 
 def test_version_and_gcs_send_without_an_echo_exit_codes(capsys):
