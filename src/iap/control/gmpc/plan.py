@@ -229,6 +229,7 @@ def terminal_sets(
     acc = np.array([r.a_mps2 for r in refs])
     v_in, fh_in, tau_in = plan.inscribed()
     step = max(1, len(refs) // 20)
+    ref_rate = max(float(np.linalg.norm(r.w_radps)) for r in refs)
     ref_tilt_rate = max(float(np.hypot(r.w_radps[0], r.w_radps[1])) for r in refs)
     if ref_tilt_rate >= plan.tilt_rate_radps:
         raise ScenarioError(
@@ -249,6 +250,7 @@ def terminal_sets(
         ref_rates=[(r.w_radps, r.dw_radps2) for r in refs[::step]],
         x_next=rotational_ocp(disturbance=False, lag=False).fn("x_next"),
         tilt_rate_max_radps=plan.tilt_rate_radps,
+        ref_rate_max_radps=(ref_rate, ref_tilt_rate),
     )
     scale = terminal_force_scale(scenario, model, plan, [r.R for r in refs[::step]], rot)
     obstacle_d = tuple(

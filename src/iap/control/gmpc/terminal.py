@@ -208,13 +208,16 @@ def rotational_terminal_set(
     x_next: ca.Function | None = None,
     seed: int = 0,
     tilt_rate_max_radps: float = math.inf,
+    ref_rate_max_radps: tuple[float, float] = (0.0, 0.0),
 ) -> TerminalSet:
     """Omega_r of Proposition 1, by bisection on sampled torques, then certified.
 
     ``ref_rates``: (w_ref, dw_ref) pairs sampled along the reference (constant
     reference: None). ``x_next``: the MPC's discrete rotational model (CasADi Function
     of (x, u, p) -> x+), for the zero-order-hold decrease check.
-    ``tilt_rate_max_radps``: the plan's bound on |w_x|, |w_y| (:func:`rate_level`).
+    ``tilt_rate_max_radps``: the plan's bound on |w_x|, |w_y| (:func:`rate_level`);
+    ``ref_rate_max_radps``: the reference's largest |w_ref| and |(w_ref,x, w_ref,y)|
+    over the whole run (not only the samples in ``ref_rates``).
     """
     rng = np.random.default_rng(seed)
     ref_rates = ref_rates or [(np.zeros(3), np.zeros(3))]
@@ -222,9 +225,7 @@ def rotational_terminal_set(
     # the tilt bound: |phi| <= tilt_max - tilt of the reference (tilt is 1-Lipschitz)
     theta_max = tilt_max_rad - ref_tilt_max_rad
     eps_tilt = 1 - math.cos(min(max(theta_max, 0.0), math.pi))
-    w_ref_max = max(float(np.linalg.norm(w_ref)) for w_ref, _ in ref_rates)
-    w_ref_tilt_max = max(float(np.hypot(w_ref[0], w_ref[1])) for w_ref, _ in ref_rates)
-    eps_rate = rate_level(tilt_rate_max_radps, k1, h11, w_ref_max, w_ref_tilt_max)
+    eps_rate = rate_level(tilt_rate_max_radps, k1, h11, *ref_rate_max_radps)
 
     def excess(eps: float, n: int) -> float:
         worst = -math.inf
