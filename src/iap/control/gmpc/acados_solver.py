@@ -83,7 +83,8 @@ def shape_key(ch: ChannelOcp, horizon: int, tag: str) -> str:
     installation it links against (a solver built by another environment's acados
     would load a library that may no longer exist)."""
     lib = str(acados_install_dir().resolve())
-    h = hashlib.sha256(_SOURCE + f"{ch.name}|{horizon}|{tag}|{ch.layout.blocks}|{lib}".encode())
+    shape = f"{ch.name}|{horizon}|{tag}|{ch.ng}|{ch.ng_soft}|{ch.ng_e}|{ch.layout.blocks}|{lib}"
+    h = hashlib.sha256(_SOURCE + shape.encode())
     return f"iap_{ch.name}_{h.hexdigest()[:12]}"
 
 
@@ -249,8 +250,9 @@ class AcadosChannelSolver:
         self._P_at = [self._P[i].ctypes.data for i in range(N + 1)]
 
     @staticmethod
-    def _ptr(a: FloatArray) -> c_void_p:
-        return a.ctypes.data_as(c_void_p)
+    def _ptr(a: FloatArray) -> int:
+        """The address of ``a``'s data (a c_void_p argument; the caller keeps ``a``)."""
+        return int(a.ctypes.data)
 
     def set_cost(self, stage: int, field: str, value: FloatArray) -> None:
         self._solver.cost_set(stage, field, value)  # set-up only: the stock, checked call

@@ -50,6 +50,9 @@ class SolveStatus(enum.Enum):
     UNBOUNDED = "unbounded"  # acados ACADOS_UNBOUNDED (6, newer acados); IPOPT Diverging_Iterates
     TIMEOUT = "timeout"  # acados ACADOS_TIMEOUT (7, newer acados); IPOPT Maximum_*Time_Exceeded
     ERROR = "error"  # any other code: a solver error
+    # the controller's, not a solver's: the facet working sets still missed a violated
+    # row after the allowed re-solves (iap.control.gmpc.working_set)
+    ROWS_MISSING = "rows_missing"
 
     @property
     def usable(self) -> bool:

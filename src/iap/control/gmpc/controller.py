@@ -58,6 +58,7 @@ from iap.control.gmpc.problem import (
 from iap.control.gmpc.settings import geometric_gains, gmpc_settings, outer_rate_hz
 from iap.control.gmpc.terminal import TerminalSet
 from iap.control.gmpc.warm_start import shifted_rows
+from iap.control.gmpc.working_set import WorkingSetRows, blocks_of
 from iap.control.solver_stats import solve_time_stats
 from iap.errors import FieldError
 from iap.model.platform import PlatformModel
@@ -151,13 +152,35 @@ class GmpcController(OuterController):
         # hover, so there the thrust-to-mass error stays in the force)
         self._plan_mass = self.frame == "world" and self.estimator.split is not None
         self._rows = self._row_layout()
+        # the working sets of facets (iap.control.gmpc.working_set); IPOPT carries all
+        keep = cfg.facet_working_set if backend == "acados" else 0
+        n_applied = N_TORQUE_FACETS if self.with_lag else 0
+        n_lead = N_LEAD_ROWS if self.with_lag else 0
+        rot_blocks = [("torque", N_TORQUE_FACETS, True), ("applied", n_applied, True)]
+        self._ws_rot = WorkingSetRows(
+            blocks_of([*rot_blocks, ("lead", n_lead, False)], keep),
+            self.N,
+            self.rot_ocp.x.shape[0],
+            3,
+        )
+        self._ws_trans = WorkingSetRows(
+            blocks_of([(k, s.stop - s.start, k != "lead") for k, s in self._rows.items()], keep),
+            self.N,
+            self.trans_ocp.x.shape[0],
+            3,
+        )
         self._use_terminal_sets(*terminal_sets(scenario, model, self.plan, target))
         t0 = time.perf_counter()
         solver_cls = BACKENDS[backend]
         self.backend = backend
-        self.rot: ChannelBackend = solver_cls(self.rot_ocp, self.N, f"rot|lag{int(self.with_lag)}")
+        rot_rows = dataclasses.replace(self.rot_ocp, ng=self._ws_rot.n_rows)
+        self._n_soft_trans = self._ws_trans.soft_rows(self.trans_ocp.ng_soft)
+        trans_rows = dataclasses.replace(
+            self.trans_ocp, ng=self._ws_trans.n_rows, ng_soft=self._n_soft_trans
+        )
+        self.rot: ChannelBackend = solver_cls(rot_rows, self.N, f"rot|lag{int(self.with_lag)}")
         self.trans: ChannelBackend = solver_cls(
-            self.trans_ocp,
+            trans_rows,
             self.N,
             f"trans|{self.frame}|{len(self.plan.obstacles)}|{self.n_w}|lag{int(self.with_lag)}",
         )
@@ -223,6 +246,8 @@ class GmpcController(OuterController):
 
     def _configure(self) -> None:
         """Weights, bounds, polytopes and slack penalties (fixed during a run)."""
+        self._ws_rot.invalidate()  # every row is sent again on the next step
+        self._ws_trans.invalidate()
         self._configure_rot()
         self._configure_trans()
         # the polytopes are turned afresh on the next step
@@ -241,6 +266,10 @@ class GmpcController(OuterController):
         tau_normals, tau_bounds = ball_polytope(N_TORQUE_FACETS, tau)
         self._tau_polytope = (tau_normals, tau_bounds)
         C_r, D_r, ug_r = self._rot_rows(tau_normals, tau_bounds)
+        ug_stages = np.tile(ug_r, (N, 1))
+        if self.with_lag:  # the applied torque at stage 0 is the state's
+            ug_stages[0, N_TORQUE_FACETS : 2 * N_TORQUE_FACETS] = -H_LOWER
+        self._ws_rot.set_rows(C_r, D_r, ug_stages)  # sent per step (working sets)
         # soft state bounds (bx_idx): the tilt's cosine, then |w_x|, |w_y| (1e3: open)
         w_tilt = min(self.plan.tilt_rate_radps, 1e3)
         lbx, ubx = np.array([cos_tilt, -w_tilt, -w_tilt]), np.array([2.0, w_tilt, w_tilt])
@@ -248,14 +277,6 @@ class GmpcController(OuterController):
             r.set_cost(i, "W", W_r)
             r.set_constraint(i, "lbu", -tau * np.ones(3))
             r.set_constraint(i, "ubu", tau * np.ones(3))
-            if self.with_lag:
-                r.set_matrix(i, "C", C_r)
-            r.set_matrix(i, "D", D_r)
-            ug_i = ug_r.copy()
-            if i == 0 and self.with_lag:  # the applied torque at stage 0 is the state's
-                ug_i[N_TORQUE_FACETS : 2 * N_TORQUE_FACETS] = -H_LOWER
-            r.set_constraint(i, "ug", ug_i)
-            r.set_constraint(i, "lg", H_LOWER * np.ones(self.rot_ocp.ng))
             if i > 0:
                 r.set_constraint(i, "lbx", lbx)
                 r.set_constraint(i, "ubx", ubx)
@@ -294,7 +315,7 @@ class GmpcController(OuterController):
                 t.set_constraint(i, "uh", np.concatenate([np.ones(n_h_force), np.zeros(n_obs)]))
                 t.set_constraint(i, "lh", H_LOWER * np.ones(n_h))
             for f in ("zl", "zu", "Zl", "Zu"):
-                t.set_cost(i, f, ws * dt * np.ones(self.trans_ocp.ng_soft + n_obs))
+                t.set_cost(i, f, ws * dt * np.ones(self._n_soft_trans + n_obs))
         t.set_cost(N, "W", W_t_e)
         t.set_constraint(N, "uh", np.concatenate([[1.0], np.zeros(n_obs)]))
         for f in ("zl", "zu", "Zl", "Zu"):
@@ -371,18 +392,14 @@ class GmpcController(OuterController):
             C[rows["lead"], 6:9] = np.vstack([eye, -eye])
             D[rows["lead"]] = np.vstack([-eye, eye])
             ug[rows["lead"]] = self.plan.force_lead_n
-        lg = H_LOWER * np.ones(self.trans_ocp.ng)
-        ug0 = ug.copy()
-        ug0[:N_SPEED_FACETS] = -H_LOWER  # the measured speed at stage 0 is not a decision
+        ug_stages = np.tile(ug, (N, 1))
+        ug_stages[0, :N_SPEED_FACETS] = -H_LOWER  # the measured speed is not a decision
         self._D_trans = D  # producible rows filled per stage by _set_producible_rows
-        for i in range(N):
-            self.trans.set_matrix(i, "C", C)
-            if not self.n_w:
-                self.trans.set_matrix(i, "D", D)
-            self.trans.set_constraint(i, "lg", lg)
-            self.trans.set_constraint(i, "ug", ug0 if i == 0 else ug)
+        self._ws_trans.set_rows(C=C, ug=ug_stages)  # sent per step (working sets)
+        if not self.n_w:
+            self._ws_trans.set_rows(D=D)
         self.trans.set_matrix(N, "C", C[:N_SPEED_FACETS])
-        self.trans.set_constraint(N, "lg", lg[:N_SPEED_FACETS])
+        self.trans.set_constraint(N, "lg", H_LOWER * np.ones(N_SPEED_FACETS))
         self.trans.set_constraint(N, "ug", v_bounds)
 
     def _set_producible_rows(self, X_rot_plan: np.ndarray) -> None:
@@ -390,11 +407,9 @@ class GmpcController(OuterController):
         assert self.plan.producible is not None  # called only with n_w rows
         A = self.plan.producible.force_normals
         R = X_rot_plan[: self.N, 0:9].reshape(self.N, 3, 3)
-        # D per stage in column-major order (acados' layout): D_k^T is (nu, ng) C-order
-        D_t = np.repeat(self._D_trans.T[None], self.N, axis=0)
-        D_t[:, :, self._rows["producible"]] = np.matmul(A, R.transpose(0, 2, 1)).transpose(0, 2, 1)
-        for i in range(self.N):
-            self.trans.set_matrix(i, "D", D_t[i].T)
+        D = np.repeat(self._D_trans[None], self.N, axis=0)
+        D[:, self._rows["producible"]] = np.matmul(A, R.transpose(0, 2, 1))
+        self._ws_trans.set_rows(D=D)
 
     # ---- reconfiguration after a failed sub-UAV (iap.faults; docs/faults.md) ------------
     def reconfigure(
@@ -595,7 +610,7 @@ class GmpcController(OuterController):
         guess = self._initial_guess(x_rot, x_trans) if first else self._shifted_guess(t)
         t0 = time.perf_counter()
         self._load_step(guess, x_rot, x_trans, refs, state.p_m)
-        status, X_r, U_r = self._solve_channels(state.R, refs, first)
+        status, X_r, U_r, X_t, U_t = self._solve_channels(state.R, refs, first, guess)
         tau, F_world = self.rot.get_u0(), self.trans.get_u0()
         elapsed = time.perf_counter() - t0
         self._solve_times.append(elapsed)
@@ -603,7 +618,6 @@ class GmpcController(OuterController):
         self.last_status = status
         reason = self._failure_reason(status, tau, F_world, elapsed, first)
         if reason is None:
-            X_t, U_t = self.trans.get_iterate()
             self._prev = (t, X_r, U_r, X_t, U_t)
             u, fallback = np.concatenate([state.R.T @ F_world, tau]), FALLBACK_NONE
         else:
@@ -663,13 +677,13 @@ class GmpcController(OuterController):
         self._align_polytopes(refs[-1].p_m - p_m)
 
     def _solve_channels(
-        self, R: FloatArray, refs: list[Reference], first: bool
-    ) -> tuple[StepStatus, FloatArray, FloatArray]:
+        self, R: FloatArray, refs: list[Reference], first: bool, guess: Sequence[FloatArray]
+    ) -> tuple[StepStatus, FloatArray, FloatArray, FloatArray, FloatArray]:
         """Step 3: the rotational channel, then the translational one with the attitude
-        just planned where it needs it. Returns (StepStatus, X_rot, U_rot)."""
+        just planned where it needs it. Returns (StepStatus, X_rot, U_rot, X_trans,
+        U_trans), each iterate read once."""
         iters = self.cfg.first_step_sqp_iterations if first else self.cfg.iterations_per_step
-        status_r = self._iterate(self.rot, iters)
-        X_r, U_r = self.rot.get_iterate()  # read once: the plan below and the warm start
+        status_r, X_r, U_r = self._solve_rows(self.rot, self._ws_rot, guess[0:2], iters)
         if self._plan_in_trans or self.n_w:  # these need the attitude just planned
             X_rot_plan = X_r.copy()
             X_rot_plan[0, 0:9] = R.ravel()  # stage 0: the measured attitude
@@ -677,8 +691,29 @@ class GmpcController(OuterController):
                 self._set_trans_params(refs, X_rot_plan)
             if self.n_w:
                 self._set_producible_rows(X_rot_plan)
-        status_t = self._iterate(self.trans, iters)
-        return StepStatus(rot=status_r, trans=status_t), X_r, U_r
+        status_t, X_t, U_t = self._solve_rows(self.trans, self._ws_trans, guess[2:4], iters)
+        return StepStatus(rot=status_r, trans=status_t), X_r, U_r, X_t, U_t
+
+    def _solve_rows(
+        self,
+        solver: ChannelBackend,
+        rows: WorkingSetRows,
+        guess: Sequence[FloatArray],
+        iters: int,
+    ) -> tuple[SolveStatus, FloatArray, FloatArray]:
+        """Solve with the working sets chosen at the guess; while a row outside them is
+        violated at the solution, widen them and solve again from the same guess, at
+        most ``facet_working_set_rounds`` solves (then ROWS_MISSING: the step fails).
+        Returns (status, X, U)."""
+        X_guess, U_guess = guess
+        rows.load(solver, X_guess, U_guess)
+        for _ in range(self.cfg.facet_working_set_rounds):
+            status = self._iterate(solver, iters)
+            X, U = solver.get_iterate()
+            if not status.usable or not rows.recheck(solver, X, U):
+                return status, X, U
+            solver.set_iterate(X_guess, U_guess)
+        return SolveStatus.ROWS_MISSING, X, U
 
     def _iterate(self, solver: ChannelBackend, iters: int) -> SolveStatus:
         """``iters`` solves, stopped early once u0 moves by under 1e-8 or a solve is not
@@ -760,6 +795,8 @@ class GmpcController(OuterController):
         self.rot.reset_memory()
         self.trans.reset_memory()
         self._alignment = None  # reset() clears the constraint data set per step too
+        self._ws_rot.invalidate()
+        self._ws_trans.invalidate()
         if self._prev is not None:
             _, X_r, U_r, X_t, U_t = self._prev
             self.rot.set_iterate(X_r, U_r)
@@ -779,6 +816,11 @@ class GmpcController(OuterController):
             "time_budget_enforced": self.cfg.enforce_time_budget,
             "solves_over_time_budget": self._over_budget,  # wall-clock: varies run to run
             "qp_failovers": self.rot.failovers + self.trans.failovers,
+            "working_set": {  # rows per stage in each QP (of all), QPs solved again
+                "rows_rot": [self._ws_rot.n_rows, self._ws_rot.n_full],
+                "rows_trans": [self._ws_trans.n_rows, self._ws_trans.n_full],
+                "resolves": self._ws_rot.resolves + self._ws_trans.resolves,
+            },
             "fallback_shifted_steps": self._fallbacks[FALLBACK_SHIFTED],
             "fallback_terminal_law_steps": self._fallbacks[FALLBACK_TERMINAL_LAW],
             "terminal_exact_steps": self._terminal_exact_steps,

@@ -194,6 +194,23 @@ class GmpcConfig(StrictModel):
         Annotated[int, Strict(), Field(ge=1, le=50)],
         Field(description="SQP iterations per later step (1 = RTI) [-]"),
     ] = 1
+    # Working sets of facets (iap.control.gmpc.working_set): each QP carries this many
+    # facets of every round bound per stage, chosen at the warm start; every facet is
+    # checked at the solution and a missing one is added and the QP solved again, so
+    # the applied solution is the full QP's. 0: every facet (the acados backend only).
+    facet_working_set: Annotated[
+        Annotated[int, Strict(), Field(ge=0, le=128)],
+        Field(description="Facets per round bound and stage in each QP; 0 = all [-]"),
+    ] = 6
+    facet_working_set_rounds: Annotated[
+        Annotated[int, Strict(), Field(ge=1, le=20)],
+        Field(
+            description=(
+                "QP solves of a step with widened working sets before the step fails "
+                "(the fallbacks take over) [-]"
+            )
+        ),
+    ] = 4
 
 
 # The scenario's [controller] model is built at import from the registry
