@@ -112,6 +112,9 @@ class WorkingSetRows:
             full0, pos0 = full0 + b.rows, pos0 + b.slots
         self._fixed_pos, self._fixed_rows = np.array(fixed_pos), np.array(fixed_rows)
         self._slot_pos = np.array(slot_pos).reshape(len(screened), self.k)
+        self._score = np.full((horizon, self.n_full + 1), -np.inf)  # column n_full: padding
+        self._stage_ix = np.arange(horizon)[:, None, None]  # index grids for (N, blocks, k)
+        self._block_ix = np.arange(len(screened))[None, :, None]
         N = horizon
         self._C = np.zeros((N, self.n_full, nx))
         self._D = np.zeros((N, self.n_full, nu))
@@ -171,20 +174,25 @@ class WorkingSetRows:
         solution keeps the result exact either way). Returns (N, n_rows) full-row
         indices."""
         N, k = self.N, self.k
-        padded = np.concatenate([score, np.full((N, 1), -np.inf)], axis=1)[:, self._pad]
-        top = np.argpartition(-padded, k - 1, axis=2)[:, :, :k]
-        top.sort(axis=2)
+        self._score[:, : self.n_full] = score
+        padded = self._score[:, self._pad]  # (N, blocks, longest)
         if hysteresis and self._sent_pad is not None:
-            old = self._sent_pad
+            top = self._sent_pad.copy()
             inside = np.zeros(padded.shape, dtype=bool)
-            np.put_along_axis(inside, old, True, axis=2)
-            worst_in = np.min(np.where(inside, padded, np.inf), axis=2)
+            inside[self._stage_ix, self._block_ix, top] = True
+            worst_in = np.min(padded[self._stage_ix, self._block_ix, top], axis=2)
             best_out = np.max(np.where(inside, -np.inf, padded), axis=2)
-            keep_old = best_out <= worst_in + SWAP_HYSTERESIS
-            top[keep_old] = old[keep_old]
+            swap = best_out > worst_in + SWAP_HYSTERESIS  # (N, blocks)
+        else:
+            top = np.empty((N, len(self._pad), k), dtype=int)
+            swap = np.ones(top.shape[:2], dtype=bool)
+        if np.any(swap):
+            best = np.argpartition(-padded[swap], k - 1, axis=1)[:, :k]
+            best.sort(axis=1)
+            top[swap] = best
         chosen = np.empty((N, self.n_rows), dtype=int)
         chosen[:, self._fixed_pos] = self._fixed_rows
-        chosen[:, self._slot_pos] = self._pad[np.arange(len(self._pad))[:, None], top]
+        chosen[:, self._slot_pos] = self._pad[self._block_ix[0], top]
         self._sent_pad = top
         return chosen
 
