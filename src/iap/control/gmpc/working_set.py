@@ -123,6 +123,7 @@ class WorkingSetRows:
         self._sent: np.ndarray | None = None  # (N, n_rows) full-row indices in the solver
         self._sent_pad: np.ndarray | None = None  # (N, blocks, k) the same, padded entries
         self._dirty = {f: np.ones(N, dtype=bool) for f in ("C", "D", "ug")}
+        self._shared = {"C": True, "D": True}  # the same C (D) on every stage
         self.resolves = 0  # QPs solved again because a row was missing
 
     def soft_rows(self, n_soft_full: int) -> int:
@@ -147,6 +148,8 @@ class WorkingSetRows:
         for name, new, store in (("C", C, self._C), ("D", D, self._D), ("ug", ug, self._ug)):
             if new is None:
                 continue
+            if name in self._shared:  # one matrix for every stage (residuals' fast path)
+                self._shared[name] = new.ndim == 2
             new = np.broadcast_to(new, store.shape)
             changed = np.any(store != new, axis=tuple(range(1, new.ndim)))
             if np.any(changed):
@@ -160,9 +163,13 @@ class WorkingSetRows:
     def residuals(self, X: FloatArray, U: FloatArray) -> FloatArray:
         """(N, n_full): C x_k + D u_k - ug_k at the stages of (X, U); > 0 is violated."""
         N = self.N
-        r: FloatArray = (np.matmul(self._C, X[:N, :, None]) + np.matmul(self._D, U[:N, :, None]))[
-            :, :, 0
-        ] - self._ug
+        r = -self._ug
+        for name, M, Y in (("C", self._C, X[:N]), ("D", self._D, U[:N])):
+            if self._shared[name]:
+                r = r + Y @ M[0].T
+            else:  # column by column: cheaper than N small matrix products
+                for j in range(Y.shape[1]):
+                    r = r + M[:, :, j] * Y[:, j, None]
         return r
 
     # ---- the working set -----------------------------------------------------------
@@ -197,22 +204,27 @@ class WorkingSetRows:
         return chosen
 
     def _send(self, solver: ChannelBackend, chosen: np.ndarray) -> None:
+        """Send the stages whose working set or rows changed (every stage the first
+        time, with lg); each field's rows are gathered for all of them at once, already
+        in the column-major order acados reads."""
         first = self._sent is None
         changed = (
             np.ones(self.N, dtype=bool) if self._sent is None else np.any(chosen != self._sent, 1)
         )
-        for dirty in self._dirty.values():
-            dirty |= changed
-        dC, dD, dug = self._dirty["C"], self._dirty["D"], self._dirty["ug"]
-        for i in np.flatnonzero(dC | dD | dug | first).tolist():
-            rows = chosen[i]
-            if dC[i]:
-                solver.set_matrix(i, "C", self._C[i, rows])
-            if dD[i]:
-                solver.set_matrix(i, "D", self._D[i, rows])
-            if dug[i]:
-                solver.set_constraint(i, "ug", self._ug[i, rows])
-            if first:
+        for field, store in (("C", self._C), ("D", self._D)):
+            stages = np.flatnonzero(self._dirty[field] | changed)
+            if len(stages):
+                rows = np.take_along_axis(store[stages], chosen[stages, :, None], axis=1)
+                by_column = np.ascontiguousarray(rows.transpose(0, 2, 1))  # (n, cols, rows)
+                for i, M in zip(stages.tolist(), by_column, strict=True):
+                    solver.set_matrix(i, field, M.T)  # Fortran-ordered (rows, cols): no copy
+        stages = np.flatnonzero(self._dirty["ug"] | changed)
+        if len(stages):
+            ug = np.take_along_axis(self._ug[stages], chosen[stages], axis=1)
+            for i, row in zip(stages.tolist(), ug, strict=True):
+                solver.set_constraint(i, "ug", row)
+        if first:
+            for i in range(self.N):
                 solver.set_constraint(i, "lg", self._lg)
         for d in self._dirty.values():
             d[:] = False
