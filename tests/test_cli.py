@@ -219,13 +219,23 @@ def test_ctrl_c_writes_an_interrupted_summary_and_exits_130(tmp_path):
         text=True,
     )
     csv = out / "trajectory.csv"
-    deadline = time.monotonic() + 120
+    # the signal goes only once the flight is logging: sent earlier, while a cold
+    # fresh clone still compiles its kernels on a loaded machine, it was lost once
+    # and the flight went on
+    deadline = time.monotonic() + 900
     while time.monotonic() < deadline and proc.poll() is None:
         if csv.is_file() and len(csv.read_text().splitlines()) > 5:
             break
         time.sleep(0.1)
+    else:
+        proc.kill()
+        pytest.fail(f"the flight did not start logging (exit code {proc.poll()})")
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
+    try:
+        _, err = proc.communicate(timeout=120)
+    except subprocess.TimeoutExpired:
+        proc.kill()  # not an hour of flight left behind
+        raise
     assert proc.returncode == 130, (proc.returncode, err)
     s = json.loads((out / "summary.json").read_text())
     assert s["status"] == "interrupted" and not s["converged"]
