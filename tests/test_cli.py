@@ -217,11 +217,13 @@ def test_ctrl_c_writes_an_interrupted_summary_and_exits_130(tmp_path):
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        # a process started with SIGINT ignored keeps ignoring it (Python then installs
+        # no KeyboardInterrupt handler); the pytest worker may have inherited or set
+        # SIG_IGN, and then the flight ignored the signal (seen twice in the full suite)
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     csv = out / "trajectory.csv"
-    # the signal goes only once the flight is logging: sent earlier, while a cold
-    # fresh clone still compiles its kernels on a loaded machine, it was lost once
-    # and the flight went on
+    # the signal goes only once the flight is logging, a user's Ctrl-C mid-flight
     deadline = time.monotonic() + 900
     while time.monotonic() < deadline and proc.poll() is None:
         if csv.is_file() and len(csv.read_text().splitlines()) > 5:

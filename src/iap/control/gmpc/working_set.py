@@ -9,14 +9,16 @@ few of a polytope's facets are active: a point of a 3-D polytope's boundary lies
 most 3 facets in general position.
 
 Exactness. Let z* solve the QP that carries the working set S of rows. Every row holds
-at z* (checked, to ``tol``) => z* solves the QP with all rows: their feasible set is a
-subset of S's, and z* lies in it. With soft rows (exact L1 penalty, slacks s >= 0) the
-same holds in (z, s): an omitted soft row that holds has zero slack and adds nothing to
-the cost. So a step whose check passes applies the solution of the full QP (8), and its
-guarantees are the full formulation's. A row that is violated joins its stage's working
-set (replacing the kept rows with the most slack) and the step's QP is solved again from
-the same warm start; :class:`WorkingSetRows` does the bookkeeping, the controller the
-re-solve (at most ``max_rounds`` times, then the step fails and the fallbacks take
+at z* => z* solves the QP with all rows: their feasible set is a subset of S's, and z*
+lies in it. With soft rows (exact L1 penalty, slacks s >= 0) the same holds in (z, s):
+an omitted soft row that holds has zero slack and adds nothing to the cost. The check
+allows an omitted row ``VIOLATION_TOL`` (HPIPM's own tolerance on the rows it carries
+is about 1e-8), so a step whose check passes applies the full QP's solution to that
+tolerance, and its guarantees are the full formulation's. A violated row joins its
+stage's working set (after the violated rows come the rows active at the solution,
+then the others by residual) and the step's QP is solved again from the same warm
+start; :class:`WorkingSetRows` does the bookkeeping, the controller the re-solve (at
+most ``facet_working_set_rounds`` solves, then the step fails and the fallbacks take
 over, as for any failed solve).
 
 The rows are the channel's linear constraints C x + D u <= ug on stages 0..N-1, in
