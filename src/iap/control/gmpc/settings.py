@@ -197,7 +197,8 @@ class GmpcConfig(StrictModel):
     # Working sets of facets (iap.control.gmpc.working_set): each QP carries this many
     # facets of every round bound per stage, chosen at the warm start; every facet is
     # checked at the solution and a missing one is added and the QP solved again, so
-    # the applied solution is the full QP's. 0: every facet (the acados backend only).
+    # the applied solution is the full QP's. 0: every facet. The acados backend only:
+    # the IPOPT reference always carries every facet.
     facet_working_set: Annotated[
         Annotated[int, Strict(), Field(ge=0, le=128)],
         Field(description="Facets per round bound and stage in each QP; 0 = all [-]"),
