@@ -1,6 +1,7 @@
 """SO(3) tools: exp/log round trips near 0 and near pi, errors, quaternions."""
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -95,10 +96,20 @@ def test_batched_quaternions_are_the_single_ones_bit_for_bit():
     rng = np.random.default_rng(5)
     for k in range(200):
         R = np.array([so3.exp_so3(rng.normal(size=3) * 1.5) for _ in range(1 + k % 8)])
-        if k % 3 == 0:  # one off SO(3): scipy orthogonalises it alone
+        if k % 3 == 0:  # one off SO(3): converted on its own too
             R[-1] += 1e-6 * rng.normal(size=(3, 3))
         single = np.array([so3.quat_wxyz_from_matrix(Ri) for Ri in R])
         assert _same_bits(so3.quats_wxyz_from_matrices(R), single)
+
+
+def test_compiled_quaternions_are_scipys_bit_for_bit():
+    """The compiled conversion (iap.so3_kernels) is scipy's Markley arithmetic: on
+    rotation matrices, including the branches near pi and the identity, every bit."""
+    R = Rotation.random(5000, random_state=3).as_matrix()
+    R = np.concatenate([R, [np.eye(3), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0])]])
+    R = np.concatenate([R, [so3.exp_so3(np.array([0.3, -0.2, np.pi - 1e-9]))]])
+    q = Rotation.from_matrix(R).as_quat()[:, [3, 0, 1, 2]]
+    assert _same_bits(so3.quats_wxyz_from_matrices(R), np.where(q[:, :1] >= 0, q, -q))
 
 
 def test_cross_is_numpys_bit_for_bit():

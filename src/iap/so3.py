@@ -125,6 +125,18 @@ def rotation_minimal_from_e3(d: np.ndarray) -> np.ndarray:
     return exp_so3(axis / s * np.arctan2(s, c))
 
 
+def rotations_minimal_from_e3(d: np.ndarray) -> np.ndarray:
+    """(k, 3, 3): :func:`rotation_minimal_from_e3` of each unit vector d (k, 3), in one
+    compiled call (:func:`iap.so3_kernels.minimal_rotations_from_e3_into`; equal to the
+    single one to rounding)."""
+    from iap.so3_kernels import minimal_rotations_from_e3_into  # numba, on first use
+
+    d = np.ascontiguousarray(d, dtype=float)
+    out = np.empty((d.shape[0], 3, 3))
+    minimal_rotations_from_e3_into(d, out)
+    return out
+
+
 def matrix_from_rotvec(rotvec_rad) -> np.ndarray:
     """Rotation matrix (world from body) from a rotation vector in rad."""
     return exp_so3(np.asarray(rotvec_rad, dtype=float))
@@ -132,16 +144,18 @@ def matrix_from_rotvec(rotvec_rad) -> np.ndarray:
 
 def quat_wxyz_from_matrix(R: np.ndarray) -> np.ndarray:
     """Unit quaternion (w, x, y, z), w >= 0, of a rotation matrix."""
-    x, y, z, w = Rotation.from_matrix(R).as_quat()
-    q = np.array([w, x, y, z])
-    return q if w >= 0 else -q
+    return quats_wxyz_from_matrices(np.asarray(R, dtype=float)[None])[0]
 
 
 def quats_wxyz_from_matrices(R: np.ndarray) -> np.ndarray:
-    """(k, 4) unit quaternions (w, x, y, z), w >= 0, of k rotation matrices (k, 3, 3): one
-    scipy call, each row bit for bit what :func:`quat_wxyz_from_matrix` gives."""
-    q = Rotation.from_matrix(R).as_quat()[:, [3, 0, 1, 2]]
-    out: np.ndarray = np.where(q[:, :1] >= 0, q, -q)
+    """(k, 4) unit quaternions (w, x, y, z), w >= 0, of k rotation matrices (k, 3, 3):
+    one compiled call (:func:`iap.so3_kernels.quats_wxyz_into`, scipy's Markley
+    arithmetic), each row bit for bit what :func:`quat_wxyz_from_matrix` gives."""
+    from iap.so3_kernels import quats_wxyz_into  # numba, loaded on first use
+
+    R = np.ascontiguousarray(R, dtype=float)
+    out = np.empty((R.shape[0], 4))
+    quats_wxyz_into(R, out)
     return out
 
 

@@ -29,7 +29,7 @@ import numpy.typing as npt
 
 from iap.model.platform import PlatformModel
 from iap.model.types import BoolArray, FloatArray, IntArray
-from iap.so3 import rotation_minimal_from_e3
+from iap.so3 import E3, rotations_minimal_from_e3
 
 # Below this thrust (N) the direction of f_i is meaningless: keep the sub-UAV level.
 _MIN_DIRECTION_THRUST_N = 1e-6
@@ -127,15 +127,10 @@ class Allocator(ABC):
         m = self.model_full
         f = self.forces(u0_body)
         T = np.linalg.norm(f, axis=1)
-        R_cmd = np.empty((m.n, 3, 3))
-        angle = np.zeros(m.n)
-        for i in range(m.n):
-            if T[i] < _MIN_DIRECTION_THRUST_N:
-                R_cmd[i] = R0
-                continue
-            d = -f[i] / T[i]
-            angle[i] = np.arccos(np.clip(d[2], -1.0, 1.0))
-            R_cmd[i] = R0 @ rotation_minimal_from_e3(d)
+        pointed = T >= _MIN_DIRECTION_THRUST_N  # the others are kept level with the MP
+        d = -f / np.where(pointed, T, 1.0)[:, None]
+        angle = np.where(pointed, np.arccos(np.clip(d[:, 2], -1.0, 1.0)), 0.0)
+        R_cmd = R0 @ rotations_minimal_from_e3(np.where(pointed[:, None], d, E3))
         live = np.ones(m.n, dtype=bool)
         live[self.excluded] = False
         return Allocation(

@@ -37,7 +37,7 @@ from iap.control.actuator_lag import ActuatorLag
 from iap.control.base import HoverTrim, PlatformState
 from iap.control.force_split import ForceSplitFilter
 from iap.model.types import FloatArray
-from iap.so3 import E3
+from iap.so3 import E3, cross
 
 
 class WrenchEstimator:
@@ -114,7 +114,7 @@ class WrenchEstimator:
             return
         v_pred = last.v_mps + T * (self.g * E3 + (F_mean + self.d_F) / self.m)
         w = last.w_radps
-        w_pred = w + T * self.M_inv @ (T_mean + self.d_T - np.cross(w, self.M @ w))
+        w_pred = w + T * self.M_inv @ (T_mean + self.d_T - cross(w, self.M @ w))
         gain = 1.0 - math.exp(-T / self.tau_obs)
         if self.split is None:
             self.d_F = self.d_F + gain * self.m * (state.v_mps - v_pred) / T

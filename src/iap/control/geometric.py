@@ -32,7 +32,7 @@ from iap.model.platform import PlatformModel
 from iap.model.types import FloatArray
 from iap.model.wrench_set import WrenchBounds
 from iap.reference import Reference, ReferenceSource
-from iap.so3 import E3
+from iap.so3 import E3, cross
 
 
 class GeometricGains(StrictModel):
@@ -80,9 +80,9 @@ def attitude_terminal_law(
     # d/dt e_R = 1/2 (tr(R_e) I - R_e^T) (w0 - R_e^T w_ref)
     tr = np.trace(R_e, axis1=-2, axis2=-1)[..., None, None]
     e_R_dot = (0.5 * (tr * np.eye(3) - R_e_T) @ (w - w_ref_body)[..., None])[..., 0]
-    w_d_dot = -k1 * e_R_dot - np.cross(w, w_ref_body) + (R_e_T @ dw_ref[..., None])[..., 0]
+    w_d_dot = -k1 * e_R_dot - cross(w, w_ref_body) + (R_e_T @ dw_ref[..., None])[..., 0]
     Mw = w @ M_t.T
-    tau: FloatArray = -k2 * (w - w_d) @ M_t.T + np.cross(w, Mw) + w_d_dot @ M_t.T
+    tau: FloatArray = -k2 * (w - w_d) @ M_t.T + cross(w, Mw) + w_d_dot @ M_t.T
     return tau
 
 

@@ -112,7 +112,7 @@ class FullPlant:
         w0 = np.asarray(angular_velocity_radps, dtype=float)
         wc_world = R0 @ self.model.com_in_mp_m
         p = np.asarray(position_mp_m, dtype=float) + wc_world
-        v = np.asarray(velocity_mp_mps, dtype=float) + R0 @ np.cross(w0, self.model.com_in_mp_m)
+        v = np.asarray(velocity_mp_mps, dtype=float) + R0 @ cross(w0, self.model.com_in_mp_m)
         R = np.empty((n + 1, 3, 3))
         R[0] = R0
         R[1:] = R0 if sub_attitudes is None else sub_attitudes

@@ -67,7 +67,7 @@ class MotionResidual:
 
     def sample(self, t_s: float, R0, R_sub, thrust_expected_n) -> None:
         """Every loop instant: the expected wrench now (for the period's mean)."""
-        T = np.asarray(thrust_expected_n, dtype=float)
+        T = np.array(thrust_expected_n, dtype=float)  # kept: the detector updates its own
         self._acc.append((t_s, self.expected_wrench(R0, R_sub, T), T))
 
     def update(self, t_s: float, v_mps, w_radps, R0, R_sub, ignore=()) -> list[MotorFaultDetection]:

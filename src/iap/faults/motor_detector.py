@@ -29,7 +29,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import math
+
 import numpy as np
+from numba import njit
 
 
 @dataclass(frozen=True)
@@ -81,43 +84,42 @@ class MotorFaultDetector:
             self.expected_n = meas.copy()
         else:
             h = t_s - self._t
-            lag = self.tau_s > 0  # no lag: the thrust is the setpoint
-            e = np.where(lag, np.exp(-h / np.where(lag, self.tau_s, 1.0)), 0.0)
-            self.expected_n = self._setpoint + (self.expected_n - self._setpoint) * e
-            if self.compare:
-                new = self._compare(t_s, h, meas, ignore)
+            skip = self._failed.copy()
+            skip[list(ignore)] = True
+            c = self.cfg
+            due = _detector_step(
+                self.expected_n,
+                self._setpoint,
+                self._over_s,
+                self.peak_ratio,
+                self.peak_over_s,
+                self.tau_s,
+                meas,
+                skip,
+                h,
+                self.compare,
+                c.thrust_residual_n,
+                c.thrust_residual_fraction,
+                c.release_fraction,
+                c.persistence_s - 1e-9,
+            )
+            new = [self._declare(int(i), t_s, meas) for i in np.flatnonzero(due)]
         self._t = t_s
-        self._setpoint = np.clip(np.asarray(thrust_setpoint_n, dtype=float), self.t_min, self.t_max)
+        sp = np.asarray(thrust_setpoint_n, dtype=float)
+        np.clip(sp, self.t_min, self.t_max, out=self._setpoint)
         return new
 
-    def _compare(self, t_s, h, meas, ignore) -> list[MotorFaultDetection]:
-        r = meas - self.expected_n
-        thr = self.cfg.thrust_residual_n + self.cfg.thrust_residual_fraction * np.abs(
-            self.expected_n
+    def _declare(self, i: int, t_s: float, meas) -> MotorFaultDetection:
+        d = MotorFaultDetection(
+            i,
+            float(t_s),
+            float(meas[i]),
+            float(self.expected_n[i]),
+            "thrust_lost" if meas[i] < LOST_BELOW_N else "thrust_stuck",
         )
-        ratio = np.abs(r) / thr
-        over = ratio > 1.0
-        release = ratio < self.cfg.release_fraction
-        self._over_s = np.where(over, self._over_s + h, np.where(release, 0.0, self._over_s))
-        skip = self._failed.copy()
-        skip[list(ignore)] = True
-        self.peak_ratio = np.where(skip, self.peak_ratio, np.maximum(self.peak_ratio, ratio))
-        self.peak_over_s = np.where(
-            skip, self.peak_over_s, np.maximum(self.peak_over_s, self._over_s)
-        )
-        new = []
-        for i in np.flatnonzero(~skip & (self._over_s >= self.cfg.persistence_s - 1e-9)):
-            d = MotorFaultDetection(
-                int(i),
-                float(t_s),
-                float(meas[i]),
-                float(self.expected_n[i]),
-                "thrust_lost" if meas[i] < LOST_BELOW_N else "thrust_stuck",
-            )
-            self._failed[i] = True
-            self.detections.append(d)
-            new.append(d)
-        return new
+        self._failed[i] = True
+        self.detections.append(d)
+        return d
 
     def summary(self) -> dict:
         """summary.json "fault_detection": thresholds, detections, margins."""
@@ -140,3 +142,41 @@ class MotorFaultDetector:
             "peak_residual_over_threshold": self.peak_ratio.tolist(),
             "peak_time_over_threshold_s": self.peak_over_s.tolist(),
         }
+
+
+@njit(cache=True)
+def _detector_step(
+    expected, setpoint, over_s, peak_ratio, peak_over_s, tau, meas, skip, h, compare,
+    thr_abs, thr_frac, release, persistence,
+):
+    """One instant of :meth:`MotorFaultDetector.update`, in place: the expected thrusts
+    advanced by h through the lag (exact for the held ``setpoint``), then (``compare``)
+    the residual's persistence with hysteresis and the margins of the sub-UAVs not in
+    ``skip``. Returns (n,) bool: the sub-UAVs whose persistence is reached now (not in
+    ``skip``; the caller declares them)."""
+    n = expected.shape[0]
+    due = np.zeros(n, dtype=np.bool_)
+    for i in range(n):
+        e = math.exp(-h / tau[i]) if tau[i] > 0 else 0.0  # no lag: the setpoint at once
+        expected[i] = setpoint[i] + (expected[i] - setpoint[i]) * e
+        if not compare:
+            continue
+        ratio = abs(meas[i] - expected[i]) / (thr_abs + thr_frac * abs(expected[i]))
+        if ratio > 1.0:
+            over_s[i] += h
+        elif ratio < release:
+            over_s[i] = 0.0
+        if skip[i]:
+            continue
+        peak_ratio[i] = _nan_max(peak_ratio[i], ratio)
+        peak_over_s[i] = _nan_max(peak_over_s[i], over_s[i])
+        due[i] = over_s[i] >= persistence
+    return due
+
+
+@njit(cache=True)
+def _nan_max(a, b):
+    """np.maximum of two floats: NaN if either is NaN."""
+    if math.isnan(a) or math.isnan(b):
+        return math.nan
+    return a if a >= b else b
