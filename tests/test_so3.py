@@ -1,9 +1,9 @@
 """SO(3) tools: exp/log round trips near 0 and near pi, errors, quaternions."""
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
 
 from iap import so3
 

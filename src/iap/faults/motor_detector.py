@@ -27,9 +27,8 @@ harm).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
@@ -146,8 +145,20 @@ class MotorFaultDetector:
 
 @njit(cache=True)
 def _detector_step(
-    expected, setpoint, over_s, peak_ratio, peak_over_s, tau, meas, skip, h, compare,
-    thr_abs, thr_frac, release, persistence,
+    expected,
+    setpoint,
+    over_s,
+    peak_ratio,
+    peak_over_s,
+    tau,
+    meas,
+    skip,
+    h,
+    compare,
+    thr_abs,
+    thr_frac,
+    release,
+    persistence,
 ):
     """One instant of :meth:`MotorFaultDetector.update`, in place: the expected thrusts
     advanced by h through the lag (exact for the held ``setpoint``), then (``compare``)
