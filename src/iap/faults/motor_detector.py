@@ -63,13 +63,32 @@ class MotorFaultDetector:
         self._t: float | None = None
         self.expected_n = np.zeros(self.n)
         self._setpoint = np.zeros(self.n)
-        self._over_s = np.zeros(self.n)
         self.detections: list[MotorFaultDetection] = []
         self._failed = np.zeros(self.n, dtype=bool)
-        # largest |r| / threshold of each sub-UAV while not failed (the margin to a false
-        # alarm; > 1 only for as long as the persistence allows)
-        self.peak_ratio = np.zeros(self.n)
-        self.peak_over_s = np.zeros(self.n)
+        self._due = np.zeros(self.n, dtype=bool)
+        self._thrust_range = np.array([self.t_min, self.t_max])
+        # rows: the time over the threshold (s), then the two margins (peak_ratio,
+        # peak_over_s)
+        self._state = np.zeros((3, self.n))
+        self._limits = np.array(  # the kernel's thresholds, in its order
+            [
+                cfg.thrust_residual_n,
+                cfg.thrust_residual_fraction,
+                cfg.release_fraction,
+                cfg.persistence_s - 1e-9,
+            ]
+        )
+
+    @property
+    def peak_ratio(self) -> np.ndarray:
+        """Largest |r| / threshold of each sub-UAV while not failed (the margin to a
+        false alarm; > 1 only for as long as the persistence allows)."""
+        return self._state[1]
+
+    @property
+    def peak_over_s(self) -> np.ndarray:
+        """Longest time over the threshold of each sub-UAV while not failed (s)."""
+        return self._state[2]
 
     def update(
         self, t_s: float, thrust_measured_n, thrust_setpoint_n, ignore=()
@@ -78,35 +97,34 @@ class MotorFaultDetector:
         hold ``thrust_setpoint_n`` until the next call. ``ignore``: sub-UAV indices not
         checked (already excluded for another reason). Returns the new detections."""
         meas = np.asarray(thrust_measured_n, dtype=float)
-        new: list[MotorFaultDetection] = []
+        sp = np.asarray(thrust_setpoint_n, dtype=float)
         if self._t is None:  # start from the measurement (the trim)
             self.expected_n = meas.copy()
-        else:
-            h = t_s - self._t
-            skip = self._failed.copy()
+            self._t = t_s
+            np.clip(sp, self.t_min, self.t_max, out=self._setpoint)
+            return []
+        skip = self._failed
+        if len(ignore):
+            skip = skip.copy()
             skip[list(ignore)] = True
-            c = self.cfg
-            due = _detector_step(
-                self.expected_n,
-                self._setpoint,
-                self._over_s,
-                self.peak_ratio,
-                self.peak_over_s,
-                self.tau_s,
-                meas,
-                skip,
-                h,
-                self.compare,
-                c.thrust_residual_n,
-                c.thrust_residual_fraction,
-                c.release_fraction,
-                c.persistence_s - 1e-9,
-            )
-            new = [self._declare(int(i), t_s, meas) for i in np.flatnonzero(due)]
+        n_due = _detector_step(
+            self._state,
+            self.expected_n,
+            self._setpoint,
+            self.tau_s,
+            self._thrust_range,
+            self._limits,
+            meas,
+            sp,
+            skip,
+            t_s - self._t,
+            self.compare,
+            self._due,
+        )
         self._t = t_s
-        sp = np.asarray(thrust_setpoint_n, dtype=float)
-        np.clip(sp, self.t_min, self.t_max, out=self._setpoint)
-        return new
+        if n_due == 0:
+            return []
+        return [self._declare(int(i), t_s, meas) for i in np.flatnonzero(self._due)]
 
     def _declare(self, i: int, t_s: float, meas) -> MotorFaultDetection:
         d = MotorFaultDetection(
@@ -145,44 +163,55 @@ class MotorFaultDetector:
 
 @njit(cache=True)
 def _detector_step(
+    state,
     expected,
     setpoint,
-    over_s,
-    peak_ratio,
-    peak_over_s,
     tau,
+    thrust_range,
+    limits,
     meas,
+    new_setpoint,
     skip,
     h,
     compare,
-    thr_abs,
-    thr_frac,
-    release,
-    persistence,
+    due,
 ):
-    """One instant of :meth:`MotorFaultDetector.update`, in place: the expected thrusts
-    advanced by h through the lag (exact for the held ``setpoint``), then (``compare``)
-    the residual's persistence with hysteresis and the margins of the sub-UAVs not in
-    ``skip``. Returns (n,) bool: the sub-UAVs whose persistence is reached now (not in
-    ``skip``; the caller declares them)."""
-    n = expected.shape[0]
-    due = np.zeros(n, dtype=np.bool_)
-    for i in range(n):
+    """One instant of :meth:`MotorFaultDetector.update`, in place.
+
+    The expected thrusts advanced by h (s) through the lag (exact for the held
+    ``setpoint``); then (``compare``) the residual's persistence with hysteresis
+    (``state[0]``, s) and the margins (``state[1:]``) of the sub-UAVs not in ``skip``;
+    then ``new_setpoint`` held, clipped to ``thrust_range`` (rows min, max; N) as np.clip
+    clips. ``limits``: thrust_residual_n, thrust_residual_fraction, release_fraction and
+    the persistence (s). ``due`` (n,) bool, out: whose persistence is reached now (not in
+    ``skip``; the caller declares them). Returns how many."""
+    thr_abs, thr_frac, release, persistence = limits[0], limits[1], limits[2], limits[3]
+    n_due = 0
+    for i in range(expected.shape[0]):
         e = math.exp(-h / tau[i]) if tau[i] > 0 else 0.0  # no lag: the setpoint at once
         expected[i] = setpoint[i] + (expected[i] - setpoint[i]) * e
+        sp = new_setpoint[i]  # NaN stays NaN, as in np.clip
+        if sp < thrust_range[0, i]:
+            sp = thrust_range[0, i]
+        if sp > thrust_range[1, i]:
+            sp = thrust_range[1, i]
+        setpoint[i] = sp
+        due[i] = False
         if not compare:
             continue
         ratio = abs(meas[i] - expected[i]) / (thr_abs + thr_frac * abs(expected[i]))
         if ratio > 1.0:
-            over_s[i] += h
+            state[0, i] += h
         elif ratio < release:
-            over_s[i] = 0.0
+            state[0, i] = 0.0
         if skip[i]:
             continue
-        peak_ratio[i] = _nan_max(peak_ratio[i], ratio)
-        peak_over_s[i] = _nan_max(peak_over_s[i], over_s[i])
-        due[i] = over_s[i] >= persistence
-    return due
+        state[1, i] = _nan_max(state[1, i], ratio)
+        state[2, i] = _nan_max(state[2, i], state[0, i])
+        if state[0, i] >= persistence:
+            due[i] = True
+            n_due += 1
+    return n_due
 
 
 @njit(cache=True)

@@ -258,8 +258,14 @@ def column_names(n_sub_uavs: int) -> list[str]:
 
 def row(facts: StepFacts, n_sub_uavs: int) -> FloatArray:
     """One log row, in :func:`column_names` order (floats)."""
-    values = [v for g in LAYOUT for v in g.values(facts, n_sub_uavs)]
-    return np.concatenate([np.ravel(np.asarray(v, dtype=float)) for v in values])
+    numbers: list[float] = []
+    for g in LAYOUT:
+        for v in g.values(facts, n_sub_uavs):
+            if isinstance(v, float | int):  # numpy float64 too: one number
+                numbers.append(v)
+            else:  # a column with parts: its numbers in order
+                numbers.extend(np.asarray(v, dtype=float).ravel().tolist())
+    return np.array(numbers, dtype=float)
 
 
 def column_docs() -> dict[str, str]:
