@@ -15,7 +15,7 @@ import pytest
 from iap.analysis.runner import run_to_dir
 from iap.control.base import PlatformState
 from iap.control.geometric import attitude_terminal_law
-from iap.control.gmpc.backend import ChannelBackend, SolveStatus, StepStatus
+from iap.control.gmpc.backend import ChannelBackend, SolveStatus, StageLoops, StepStatus
 from iap.control.gmpc.plan import PlanLimits, terminal_sets
 from iap.model.platform import PlatformModel
 from iap.reference import reference_from_scenario
@@ -333,7 +333,7 @@ def test_real_time_iteration_tracks_the_converged_solution():
     assert diff < 0.05
 
 
-class _FakeChannel:
+class _FakeChannel(StageLoops):
     """A ChannelBackend that records what it is given and fails on demand."""
 
     description, converges, failovers, build_time_s, built_now = "fake", False, 0, 0.0, False

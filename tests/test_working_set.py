@@ -9,12 +9,13 @@ import math
 import numpy as np
 import pytest
 
+from iap.control.gmpc.backend import StageLoops
 from iap.control.gmpc.working_set import VIOLATION_TOL, RowBlock, WorkingSetRows, blocks_of
 from iap.scenario.loader import load_scenario
 from iap.sim.loop import Simulation
 
 
-class _Recorder:
+class _Recorder(StageLoops):
     """What a channel solver was sent: (stage, field) -> the last value."""
 
     def __init__(self) -> None:

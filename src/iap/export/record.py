@@ -24,7 +24,7 @@ from typing import Any, BinaryIO
 import numpy as np
 
 from iap.control.gmpc.acados_solver import AcadosChannelSolver, acados_status
-from iap.control.gmpc.backend import SolveStatus
+from iap.control.gmpc.backend import SolveStatus, StageLoops
 from iap.model.types import FloatArray
 
 MAGIC = b"IAPLOOP1"
@@ -64,7 +64,7 @@ class LoopRecorder:
         self._f.close()
 
 
-class RecordingSolver:
+class RecordingSolver(StageLoops):
     """An AcadosChannelSolver that records each call (same methods, same results)."""
 
     def __init__(self, inner: AcadosChannelSolver, recorder: LoopRecorder, index: int):

@@ -25,7 +25,7 @@ import json
 import logging
 import os
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from ctypes import c_char_p, c_int, c_void_p
 from pathlib import Path
 from typing import Any
@@ -33,10 +33,11 @@ from typing import Any
 import numpy as np
 
 from iap.control.gmpc import problem as problem_module
+from iap.control.gmpc import stage_io
 from iap.control.gmpc.acados_env import acados_install_dir, acados_template
 from iap.control.gmpc.backend import SolveStatus
 from iap.control.gmpc.problem import ChannelOcp
-from iap.model.types import FloatArray
+from iap.model.types import FloatArray, IntArray
 
 log = logging.getLogger(__name__)
 
@@ -240,13 +241,17 @@ class AcadosChannelSolver:
         self._solve = getattr(lib, f"{self.name}_acados_solve")
         self._solve.argtypes = [c_void_p]
         self._solve.restype = c_int
+        # whole-horizon transfers in one C call each (stage_io.c), given these functions
+        self._io = stage_io.library(cache_root())
+        self._params_at = stage_io.address(self._params)
+        self._out_set_at = stage_io.address(self._out_set)
+        self._out_get_at = stage_io.address(self._out_get)
+        self._con_set_at = stage_io.address(self._con_set)
         # the hot path's buffers: one row per stage, addresses taken once (a ctypes
         # pointer per call cost more than the copy into the buffer)
         N, npar = self.N, self.ch.p.shape[0]
         self._X, self._U = np.empty((N + 1, self.nx)), np.empty((N, self.nu))
         self._P = np.empty((N + 1, npar))
-        self._X_at = [self._X[i].ctypes.data for i in range(N + 1)]
-        self._U_at = [self._U[i].ctypes.data for i in range(N)]
         self._P_at = [self._P[i].ctypes.data for i in range(N + 1)]
 
     @staticmethod
@@ -260,6 +265,35 @@ class AcadosChannelSolver:
     def set_params(self, stage: int, p: FloatArray) -> None:
         self._P[stage] = p
         self._params(self._capsule, stage, self._P_at[stage], self._P.shape[1])
+
+    def set_params_stages(self, P: FloatArray) -> None:
+        k = len(P)
+        self._P[:k] = P
+        status = self._io.iap_set_params(
+            self._params_at, self._capsule, self._P.ctypes.data, k, self._P.shape[1]
+        )
+        assert status == 0, f"acados update_params returned {status}"
+
+    def set_stage_constraints(
+        self, stages: Sequence[int] | IntArray, field: str, values: FloatArray
+    ) -> None:
+        if field in ("C", "D"):  # each stage's matrix column-major, as acados reads it
+            block = np.ascontiguousarray(np.swapaxes(values, 1, 2), dtype=float)
+        else:
+            block = np.ascontiguousarray(values, dtype=float)
+        at = np.ascontiguousarray(stages, dtype=np.intc)
+        status = self._io.iap_in_stages(
+            self._con_set_at,
+            self._config,
+            self._dims,
+            self._in,
+            field.encode(),
+            at.ctypes.data,
+            len(at),
+            block.ctypes.data,
+            block[0].size if len(block) else 0,
+        )
+        assert status == 0, f"acados constraints_model_set({field}) returned {status}"
 
     def set_x0(self, x0: FloatArray) -> None:
         x0 = np.ascontiguousarray(x0, dtype=float)
@@ -278,11 +312,7 @@ class AcadosChannelSolver:
     def set_iterate(self, X: FloatArray, U: FloatArray) -> None:
         """Initial guess: X (N+1, nx), U (N, nu)."""
         self._X[:], self._U[:] = X, U
-        out_set, c, d, o = self._out_set, self._config, self._dims, self._out
-        for i, at in enumerate(self._X_at):
-            out_set(c, d, o, i, b"x", at)
-        for i, at in enumerate(self._U_at):
-            out_set(c, d, o, i, b"u", at)
+        self._transfer(self._out_set_at)
 
     def reset_memory(self) -> None:
         """Forget the iterate and the QP solver's warm start (after a failed solve)."""
@@ -296,12 +326,15 @@ class AcadosChannelSolver:
         return int(self._solve(self._capsule))
 
     def get_iterate(self) -> tuple[FloatArray, FloatArray]:
-        out_get, c, d, o = self._out_get, self._config, self._dims, self._out
-        for i, at in enumerate(self._X_at):
-            out_get(c, d, o, i, b"x", at)
-        for i, at in enumerate(self._U_at):
-            out_get(c, d, o, i, b"u", at)
+        self._transfer(self._out_get_at)
         return self._X.copy(), self._U.copy()
+
+    def _transfer(self, out_fn: int) -> None:
+        """Every stage's x and u between the buffers and acados' iterate (``out_fn``:
+        ocp_nlp_out_set or ocp_nlp_out_get)."""
+        c, d, o = self._config, self._dims, self._out
+        self._io.iap_out_stages(out_fn, c, d, o, b"x", self.N + 1, self._X.ctypes.data, self.nx)
+        self._io.iap_out_stages(out_fn, c, d, o, b"u", self.N, self._U.ctypes.data, self.nu)
 
     def get_u0(self) -> FloatArray:
         u = np.empty(self.nu)
@@ -372,6 +405,21 @@ class FailoverChannelSolver:
     def set_params(self, stage: int, p: FloatArray) -> None:
         self._calls[("set_params", stage, "")] = (stage, p)
         self.fast.set_params(stage, p)
+
+    def set_params_stages(self, P: FloatArray) -> None:
+        P = np.array(P, dtype=float)  # remembered stage by stage, as set_params would be
+        for i, p in enumerate(P):
+            self._calls[("set_params", i, "")] = (i, p)
+        self.fast.set_params_stages(P)
+
+    def set_stage_constraints(
+        self, stages: Sequence[int] | IntArray, field: str, values: FloatArray
+    ) -> None:
+        method = "set_matrix" if field in ("C", "D") else "set_constraint"
+        values = np.array(values, dtype=float)
+        for i, v in zip(stages, values, strict=True):
+            self._calls[(method, int(i), field)] = (int(i), field, v)
+        self.fast.set_stage_constraints(stages, field, values)
 
     def set_x0(self, x0: FloatArray) -> None:
         self._calls[("set_x0", 0, "")] = (x0,)

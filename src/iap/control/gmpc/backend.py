@@ -18,10 +18,11 @@ start.
 from __future__ import annotations
 
 import enum
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
-from iap.model.types import FloatArray
+from iap.model.types import FloatArray, IntArray
 
 if TYPE_CHECKING:
     from iap.control.gmpc.problem import ChannelOcp
@@ -105,6 +106,16 @@ class ChannelBackend(Protocol):
     def set_params(self, stage: int, p: FloatArray) -> None:
         """Stage ``stage``'s parameters (np,), packed by the channel's ParamLayout."""
 
+    def set_params_stages(self, P: FloatArray) -> None:
+        """Stages 0..k-1's parameters at once: the rows of P (k, np)."""
+
+    def set_stage_constraints(
+        self, stages: Sequence[int] | IntArray, field: str, values: FloatArray
+    ) -> None:
+        """One field of several stages at once: "C" or "D" with ``values`` (k, ng, ncols)
+        as :meth:`set_matrix` takes them, any other field as :meth:`set_constraint`
+        does, (k, width)."""
+
     def set_x0(self, x0: FloatArray) -> None:
         """The measured initial state (nx,): stage 0's state is fixed to it."""
 
@@ -128,6 +139,30 @@ class ChannelBackend(Protocol):
     def reset_memory(self) -> None:
         """Forget the iterate and the warm start (after a failed solve); the data set
         stays."""
+
+
+class _PerStage(Protocol):
+    def set_params(self, stage: int, p: FloatArray) -> None: ...
+    def set_matrix(self, stage: int, field: str, value: FloatArray) -> None: ...
+    def set_constraint(self, stage: int, field: str, value: FloatArray) -> None: ...
+
+
+class StageLoops:
+    """:meth:`ChannelBackend.set_params_stages` and
+    :meth:`~ChannelBackend.set_stage_constraints` as loops over the per-stage calls,
+    for a backend where one call per stage costs nothing that matters (IPOPT, the
+    export's recorder, tests' fakes). acados has its own, in one C call each."""
+
+    def set_params_stages(self: _PerStage, P: FloatArray) -> None:
+        for i, p in enumerate(P):
+            self.set_params(i, p)
+
+    def set_stage_constraints(
+        self: _PerStage, stages: Sequence[int] | IntArray, field: str, values: FloatArray
+    ) -> None:
+        put = self.set_matrix if field in ("C", "D") else self.set_constraint
+        for i, v in zip(stages, values, strict=True):
+            put(int(i), field, v)
 
 
 class BackendFactory(Protocol):

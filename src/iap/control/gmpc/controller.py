@@ -571,17 +571,14 @@ class GmpcController(OuterController):
             w_ref=np.array([r.w_radps for r in refs]),
             d_tau=self.estimator.d_T,
         )
-        for i in range(len(refs)):
-            self.rot.set_params(i, P[i])
+        self.rot.set_params_stages(P)
 
     def _set_trans_params(
         self, refs: list[Reference], X_rot_plan: FloatArray | None = None
     ) -> None:
         """Every stage, with the planned attitude where it is needed (_plan_in_trans)."""
         R_plan = None if X_rot_plan is None else X_rot_plan[: len(refs), 0:9]
-        P = self._trans_params(refs, R_plan)
-        for i in range(len(refs)):
-            self.trans.set_params(i, P[i])
+        self.trans.set_params_stages(self._trans_params(refs, R_plan))
 
     def _initial_guess(
         self, x_rot: FloatArray, x_trans: FloatArray

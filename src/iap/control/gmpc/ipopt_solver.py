@@ -18,7 +18,7 @@ import casadi as ca
 import numpy as np
 import numpy.typing as npt
 
-from iap.control.gmpc.backend import SolveStatus
+from iap.control.gmpc.backend import SolveStatus, StageLoops
 from iap.control.gmpc.problem import ChannelOcp
 from iap.model.types import FloatArray
 
@@ -48,7 +48,7 @@ def ipopt_status(return_status: str) -> SolveStatus:
     return _STATUS.get(return_status, SolveStatus.ERROR)
 
 
-class IpoptChannelSolver:
+class IpoptChannelSolver(StageLoops):
     """One channel's NLP by IPOPT, to ``tol`` (a ChannelBackend)."""
 
     description = "IPOPT to convergence (reference)"

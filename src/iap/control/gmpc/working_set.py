@@ -217,17 +217,14 @@ class WorkingSetRows:
             stages = np.flatnonzero(self._dirty[field] | changed)
             if len(stages):
                 rows = np.take_along_axis(store[stages], chosen[stages, :, None], axis=1)
-                by_column = np.ascontiguousarray(rows.transpose(0, 2, 1))  # (n, cols, rows)
-                for i, M in zip(stages.tolist(), by_column, strict=True):
-                    solver.set_matrix(i, field, M.T)  # Fortran-ordered (rows, cols): no copy
+                solver.set_stage_constraints(stages, field, rows)
         stages = np.flatnonzero(self._dirty["ug"] | changed)
         if len(stages):
             ug = np.take_along_axis(self._ug[stages], chosen[stages], axis=1)
-            for i, row in zip(stages.tolist(), ug, strict=True):
-                solver.set_constraint(i, "ug", row)
+            solver.set_stage_constraints(stages, "ug", ug)
         if first:
-            for i in range(self.N):
-                solver.set_constraint(i, "lg", self._lg)
+            lg = np.broadcast_to(self._lg, (self.N, len(self._lg)))
+            solver.set_stage_constraints(range(self.N), "lg", lg)
         for d in self._dirty.values():
             d[:] = False
         self._sent = chosen
