@@ -408,8 +408,7 @@ class FailoverChannelSolver:
 
     def set_params_stages(self, P: FloatArray) -> None:
         P = np.array(P, dtype=float)  # remembered stage by stage, as set_params would be
-        for i, p in enumerate(P):
-            self._calls[("set_params", i, "")] = (i, p)
+        self._calls.update(((("set_params", i, ""), (i, p)) for i, p in enumerate(P)))
         self.fast.set_params_stages(P)
 
     def set_stage_constraints(
@@ -417,8 +416,9 @@ class FailoverChannelSolver:
     ) -> None:
         method = "set_matrix" if field in ("C", "D") else "set_constraint"
         values = np.array(values, dtype=float)
-        for i, v in zip(stages, values, strict=True):
-            self._calls[(method, int(i), field)] = (int(i), field, v)
+        at = np.asarray(stages).tolist()
+        pairs = zip(at, values, strict=True)
+        self._calls.update((((method, i, field), (i, field, v)) for i, v in pairs))
         self.fast.set_stage_constraints(stages, field, values)
 
     def set_x0(self, x0: FloatArray) -> None:

@@ -33,10 +33,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from iap.control.gmpc.acados_solver import H_LOWER
 from iap.control.gmpc.backend import ChannelBackend
-from iap.model.types import FloatArray
+from iap.model.types import BoolArray, FloatArray, IntArray
 
 #: A row counts as violated when C x + D u - ug exceeds this (N, N m or m/s: the rows'
 #: units); HPIPM's own feasibility tolerance on the rows it carries is about 1e-8.
@@ -115,8 +116,7 @@ class WorkingSetRows:
         self._fixed_pos, self._fixed_rows = np.array(fixed_pos), np.array(fixed_rows)
         self._slot_pos = np.array(slot_pos).reshape(len(screened), self.k)
         self._score = np.full((horizon, self.n_full + 1), -np.inf)  # column n_full: padding
-        self._stage_ix = np.arange(horizon)[:, None, None]  # index grids for (N, blocks, k)
-        self._block_ix = np.arange(len(screened))[None, :, None]
+        self._block_ix = np.arange(len(screened))[None, :, None]  # index grid (N, blocks, k)
         N = horizon
         self._C = np.zeros((N, self.n_full, nx))
         self._D = np.zeros((N, self.n_full, nu))
@@ -164,14 +164,17 @@ class WorkingSetRows:
 
     def residuals(self, X: FloatArray, U: FloatArray) -> FloatArray:
         """(N, n_full): C x_k + D u_k - ug_k at the stages of (X, U); > 0 is violated."""
-        N = self.N
-        r = -self._ug
-        for name, M, Y in (("C", self._C, X[:N]), ("D", self._D, U[:N])):
-            if self._shared[name]:
-                r = r + Y @ M[0].T
-            else:  # column by column: cheaper than N small matrix products
-                for j in range(Y.shape[1]):
-                    r = r + M[:, :, j] * Y[:, j, None]
+        r = np.empty((self.N, self.n_full))
+        _residuals_into(
+            r,
+            self._ug,
+            self._C,
+            self._shared["C"],
+            np.ascontiguousarray(X, dtype=float),
+            self._D,
+            self._shared["D"],
+            np.ascontiguousarray(U, dtype=float),
+        )
         return r
 
     # ---- the working set -----------------------------------------------------------
@@ -187,11 +190,8 @@ class WorkingSetRows:
         padded = self._score[:, self._pad]  # (N, blocks, longest)
         if hysteresis and self._sent_pad is not None:
             top = self._sent_pad.copy()
-            inside = np.zeros(padded.shape, dtype=bool)
-            inside[self._stage_ix, self._block_ix, top] = True
-            worst_in = np.min(padded[self._stage_ix, self._block_ix, top], axis=2)
-            best_out = np.max(np.where(inside, -np.inf, padded), axis=2)
-            swap = best_out > worst_in + SWAP_HYSTERESIS  # (N, blocks)
+            swap = np.empty(top.shape[:2], dtype=bool)
+            _swaps_into(swap, padded, top, SWAP_HYSTERESIS)
         else:
             top = np.empty((N, len(self._pad), k), dtype=int)
             swap = np.ones(top.shape[:2], dtype=bool)
@@ -216,12 +216,14 @@ class WorkingSetRows:
         for field, store in (("C", self._C), ("D", self._D)):
             stages = np.flatnonzero(self._dirty[field] | changed)
             if len(stages):
-                rows = np.take_along_axis(store[stages], chosen[stages, :, None], axis=1)
+                rows = np.empty((len(stages), self.n_rows, store.shape[2]))
+                _gather_into(rows, store, stages, chosen)
                 solver.set_stage_constraints(stages, field, rows)
         stages = np.flatnonzero(self._dirty["ug"] | changed)
         if len(stages):
-            ug = np.take_along_axis(self._ug[stages], chosen[stages], axis=1)
-            solver.set_stage_constraints(stages, "ug", ug)
+            ug = np.empty((len(stages), self.n_rows, 1))
+            _gather_into(ug, self._ug[:, :, None], stages, chosen)
+            solver.set_stage_constraints(stages, "ug", ug[:, :, 0])
         if first:
             lg = np.broadcast_to(self._lg, (self.N, len(self._lg)))
             solver.set_stage_constraints(range(self.N), "lg", lg)
@@ -250,9 +252,8 @@ class WorkingSetRows:
             return False
         assert self._sent is not None  # loaded before the solve
         r = self.residuals(X, U)
-        missing = r > VIOLATION_TOL
-        np.put_along_axis(missing, self._sent, False, axis=1)
-        if not np.any(missing):
+        missing = np.empty(r.shape, dtype=bool)
+        if not _missing_into(missing, r, self._sent, VIOLATION_TOL):
             return False
         # the violated rows first, then the rows active at the solution, then the rest
         active = np.zeros_like(missing)
@@ -261,3 +262,76 @@ class WorkingSetRows:
         self._send(solver, self._choose(score, hysteresis=False))
         self.resolves += 1
         return True
+
+
+# ---- compiled kernels (numba): the per-step bookkeeping, stage by stage ---------------
+@njit(cache=True)
+def _residuals_into(
+    r: FloatArray,
+    ug: FloatArray,
+    C: FloatArray,
+    C_shared: bool,
+    X: FloatArray,
+    D: FloatArray,
+    D_shared: bool,
+    U: FloatArray,
+) -> None:
+    """r (N, n_full) = C_k x_k + D_k u_k - ug_k, the products summed column by column
+    (C then D); ``*_shared``: the matrix of stage 0 serves every stage."""
+    for k in range(r.shape[0]):
+        Ck = C[0] if C_shared else C[k]
+        Dk = D[0] if D_shared else D[k]
+        for i in range(r.shape[1]):
+            acc = -ug[k, i]
+            for j in range(X.shape[1]):
+                acc += Ck[i, j] * X[k, j]
+            for j in range(U.shape[1]):
+                acc += Dk[i, j] * U[k, j]
+            r[k, i] = acc
+
+
+@njit(cache=True)
+def _swaps_into(swap: BoolArray, padded: FloatArray, top: IntArray, hysteresis: float) -> None:
+    """swap (N, blocks) = a row outside a block's working set ``top`` (N, blocks, k;
+    padded indices) scores more than ``hysteresis`` above the worst row inside it
+    (``padded``: (N, blocks, longest) scores, -inf where padding)."""
+    n_stages, n_blocks, longest = padded.shape
+    k = top.shape[2]
+    for s in range(n_stages):
+        for b in range(n_blocks):
+            worst_in = np.inf
+            for j in range(k):
+                worst_in = min(worst_in, padded[s, b, top[s, b, j]])
+            best_out = -np.inf
+            for m in range(longest):
+                inside = False
+                for j in range(k):
+                    if top[s, b, j] == m:
+                        inside = True
+                if not inside:
+                    best_out = max(best_out, padded[s, b, m])
+            swap[s, b] = best_out > worst_in + hysteresis
+
+
+@njit(cache=True)
+def _missing_into(missing: BoolArray, r: FloatArray, sent: IntArray, tol: float) -> bool:
+    """missing (N, n_full) = r > tol on the rows not in ``sent`` (N, n_rows, full-row
+    indices). Returns whether any is."""
+    any_missing = False
+    for s in range(r.shape[0]):
+        for i in range(r.shape[1]):
+            missing[s, i] = r[s, i] > tol
+        for j in range(sent.shape[1]):
+            missing[s, sent[s, j]] = False
+        for i in range(r.shape[1]):
+            any_missing = any_missing or missing[s, i]
+    return any_missing
+
+
+@njit(cache=True)
+def _gather_into(out: FloatArray, store: FloatArray, stages: IntArray, chosen: IntArray) -> None:
+    """out[j] = the rows chosen[stages[j]] of store[stages[j]] (store: (N, n_full, cols))."""
+    for j in range(stages.shape[0]):
+        s = stages[j]
+        for i in range(chosen.shape[1]):
+            out[j, i] = store[s, chosen[s, i]]
