@@ -129,8 +129,8 @@ def _lag_step(
     x: FloatArray, u: FloatArray, tau: FloatArray, T: float
 ) -> tuple[FloatArray, FloatArray]:
     """(mean over T, value after T) of x' = (u - x) / tau per axis, u held."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        e = np.where(tau > 0, np.exp(-T / np.where(tau > 0, tau, 1.0)), 0.0)
-        share = np.where(tau > 0, tau * (1 - e) / T, 0.0)  # (1/T) int_0^T exp(-t/tau) dt
+    lag = tau > 0  # no lag: x follows u at once (no division by tau, T > 0 here)
+    e = np.where(lag, np.exp(-T / np.where(lag, tau, 1.0)), 0.0)
+    share = np.where(lag, tau * (1 - e) / T, 0.0)  # (1/T) int_0^T exp(-t/tau) dt
     x_next = u + (x - u) * e
     return u + (x - u) * share, x_next

@@ -55,6 +55,8 @@ class ForceSplitFilter:
         self.q_per_s = self.r * gain**2 / (3.0 * (1.0 - gain)) / period_s
         self._q_diag = np.diag([1.0 / weight_n**2] + [1.0] * 6)  # Q / q, built once
         self.prior_var = np.diag([gain_prior**2] + [prior_n**2] * 6)
+        self._H = np.zeros((3, 7))
+        self._H[:, 1:4] = np.eye(3)
         self.reset(None, None, None)
 
     def reset(
@@ -98,7 +100,9 @@ class ForceSplitFilter:
         self._condition(z_world_n, R, F_world_n, self.r)
 
     def _condition(self, z: FloatArray, R: FloatArray, F: FloatArray, noise_var: float) -> None:
-        H = np.hstack([np.asarray(F, dtype=float).reshape(3, 1), np.eye(3), R])
+        H = self._H  # [F | I | R]: the measurement's sensitivity to (gamma, d_w, d_b)
+        H[:, 0] = F
+        H[:, 4:7] = R
         PHt = self.P @ H.T
         S = H @ PHt + noise_var * np.eye(3)
         K = np.linalg.solve(S, PHt.T).T  # S symmetric

@@ -89,7 +89,8 @@ class ParamTemplate:
         (n_stages, size; a stage's block flattened row-major)."""
         if values.keys() != self._free_set:
             raise KeyError(f"expected the parameter blocks {self.free}, got {sorted(values)}")
-        out = np.tile(self._base, (n_stages, 1))
+        out = np.empty((n_stages, self._base.size))
+        out[:] = self._base  # np.tile's copy, without its reshaping overhead
         for name, v in values.items():
             a = np.asarray(v, dtype=float)
             size = self._size(name)
