@@ -398,6 +398,22 @@ def test_failover_replays_the_step_into_the_robust_twin(monkeypatch):
     assert pair.solve() is SolveStatus.NAN and pair.failovers == 2
 
 
+def test_whole_horizon_transfers_fly_as_the_per_stage_calls(monkeypatch):
+    """The one-call transfers of stage_io.c (every stage's parameters, a field of many
+    stages' constraint rows) set what the per-stage calls set: the same flight, bit for
+    bit, with acados' solvers sent stage by stage instead."""
+    from iap.control.gmpc import acados_solver
+
+    sc = with_overrides(load_scenario("paper-flight"), duration_s=1.0)
+    batched = Simulation(sc).run().trajectory
+    for name in ("set_params_stages", "set_stage_constraints"):
+        monkeypatch.setattr(acados_solver.AcadosChannelSolver, name, getattr(StageLoops, name))
+    per_stage = Simulation(sc).run().trajectory
+    assert batched.keys() == per_stage.keys()
+    for col in (c for c in batched if c != "solve_time_ms"):  # wall time differs
+        assert np.array_equal(batched[col], per_stage[col], equal_nan=True), col
+
+
 def test_solver_codes_map_to_their_own_meaning():
     from iap.control.gmpc.acados_solver import acados_status
     from iap.control.gmpc.ipopt_solver import ipopt_status

@@ -7,6 +7,11 @@ from scipy.spatial.transform import Rotation
 
 from iap import so3
 
+# Compile (or load) the numba kernels behind the quaternion and minimal-rotation
+# conversions before hypothesis times its examples (200 ms deadline each).
+so3.quats_wxyz_from_matrices(np.eye(3)[None])
+so3.rotations_minimal_from_e3(so3.E3[None])
+
 unit = st.tuples(*[st.floats(-1, 1)] * 3).filter(lambda v: np.linalg.norm(v) > 1e-3)
 
 
@@ -84,6 +89,23 @@ def test_minimal_rotation_maps_e3_without_twist(v):
     # least angle: the rotation angle equals the angle between e3 and d
     angle = np.linalg.norm(so3.log_so3(R))
     assert abs(angle - np.arccos(np.clip(d[2], -1, 1))) < 1e-7
+
+
+def test_batched_minimal_rotations_are_rodrigues_of_the_axis_angle():
+    """The compiled batch (the allocation's sub-UAV attitudes) against exp_so3 of the
+    axis-angle it stands for, including d = e3 and d = -e3."""
+    rng = np.random.default_rng(7)
+    d = rng.normal(size=(500, 3))
+    d = np.concatenate([d / np.linalg.norm(d, axis=1, keepdims=True), [so3.E3, -so3.E3]])
+    R = so3.rotations_minimal_from_e3(d)
+    for di, Ri in zip(d, R, strict=True):
+        axis = np.cross(so3.E3, di)
+        s = np.linalg.norm(axis)
+        if s < 1e-12:
+            expected = np.eye(3) if di[2] > 0 else np.diag([1.0, -1.0, -1.0])
+        else:
+            expected = so3.exp_so3(axis / s * np.arctan2(s, di[2]))
+        np.testing.assert_allclose(Ri, expected, atol=1e-14)
 
 
 def _same_bits(a, b) -> bool:

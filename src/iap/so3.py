@@ -113,22 +113,16 @@ def rotation_minimal_from_e3(d: np.ndarray) -> np.ndarray:
     """Rotation of least angle that maps e3 to the unit vector d (no twist about d).
 
     Used to command each sub-UAV's attitude with the smallest rotation relative to the
-    MP (section 3.1: yaw of each sub-UAV is free; we choose zero twist). At d = -e3 the
-    axis is undefined; the x axis is used.
+    MP (section 3.1: yaw of each sub-UAV is free; we choose zero twist): exp of the
+    axis e3 x d / |e3 x d| times the angle atan2(|e3 x d|, d_z). At d = -e3 the axis is
+    undefined; the x axis is used. One row of :func:`rotations_minimal_from_e3`.
     """
-    d = np.asarray(d, dtype=float)
-    c = float(np.clip(d[2], -1.0, 1.0))
-    axis = cross(E3, d)
-    s = float(np.linalg.norm(axis))
-    if s < 1e-12:
-        return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
-    return exp_so3(axis / s * np.arctan2(s, c))
+    return rotations_minimal_from_e3(np.asarray(d, dtype=float)[None])[0]
 
 
 def rotations_minimal_from_e3(d: np.ndarray) -> np.ndarray:
     """(k, 3, 3): :func:`rotation_minimal_from_e3` of each unit vector d (k, 3), in one
-    compiled call (:func:`iap.so3_kernels.minimal_rotations_from_e3_into`; equal to the
-    single one to rounding)."""
+    compiled call (:func:`iap.so3_kernels.minimal_rotations_from_e3_into`)."""
     from iap.so3_kernels import minimal_rotations_from_e3_into  # numba, on first use
 
     d = np.ascontiguousarray(d, dtype=float)

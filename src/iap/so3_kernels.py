@@ -59,10 +59,9 @@ def quats_wxyz_into(R, out):
 @njit(cache=True)
 def minimal_rotations_from_e3_into(d, out):
     """out (k, 3, 3) = for each unit vector d[b] (k, 3), the rotation of least angle that
-    maps e3 to it (no twist about d): :func:`iap.so3.rotation_minimal_from_e3`'s
-    formula, exp of the axis e3 x d / |e3 x d| times the angle atan2(|e3 x d|, d_z)
-    (Rodrigues). At d = -e3 (|e3 x d| < 1e-12) the x axis is used, at d = e3 the
-    identity."""
+    maps e3 to it (no twist about d): exp of the axis e3 x d / |e3 x d| times the angle
+    atan2(|e3 x d|, d_z), by Rodrigues' formula with that unit axis. At d = -e3
+    (|e3 x d| < 1e-12) the x axis is used (diag(1, -1, -1)), at d = e3 the identity."""
     for b in range(d.shape[0]):
         ax, ay = -d[b, 1], d[b, 0]  # e3 x d
         s = math.sqrt(ax * ax + ay * ay)
