@@ -64,13 +64,18 @@ def simulated(label, timing, auth, n, rate_hz):
         kind="fd" if timing.fd else "classic",
         nominal_bitrate_bps=int(timing.nominal_bitrate_bps),
         data_bitrate_bps=int(timing.data_bitrate_bps) if timing.fd else 4_000_000,
-        setpoint_rate_hz=rate_hz, telemetry_rate_hz=rate_hz, auth={"enabled": auth},
+        setpoint_rate_hz=rate_hz,
+        telemetry_rate_hz=rate_hz,
+        auth={"enabled": auth},
     )
     out = simulate_bus_only(cfg, model, duration_s=0.5, step_s=0.004, seed=1)
     a = analyse(n, timing, rate_hz, rate_hz, auth=auth)
     return {
-        "bus": label, "n": n, "rate_hz": rate_hz,
-        "load_sim": out["load"], "load_analysis_actual": a.load_typical,
+        "bus": label,
+        "n": n,
+        "rate_hz": rate_hz,
+        "load_sim": out["load"],
+        "load_analysis_actual": a.load_typical,
         "load_analysis_worst": a.load_worst,
         "latency_sim_max_s": out["setpoint_latency_s"]["max"],
         "latency_sim_p99_s": out["setpoint_latency_s"]["p99"],
@@ -102,8 +107,10 @@ def main(argv=None) -> int:
         results["largest_n_250hz"][label] = {"telemetry_250hz": a, "telemetry_50hz": b}
         md.append(f"| {label} | {a} | {b} |")
     md.append("\n### Cross-check: bus-only simulation (0.5 s) against the analysis\n")
-    md.append("| bus | n | rate | load sim | load analysis (actual / worst) | "
-              "latency sim p99 / max (ms) | bound (ms) |")
+    md.append(
+        "| bus | n | rate | load sim | load analysis (actual / worst) | "
+        "latency sim p99 / max (ms) | bound (ms) |"
+    )
     md.append("|---|---|---|---|---|---|---|")
     for label, timing, auth in (BUSES[1], BUSES[3], BUSES[5]):
         for n in (6, 16):
@@ -120,8 +127,11 @@ def main(argv=None) -> int:
     print(text)
     print(json.dumps(results["largest_n_250hz"] | {"simulated": results["simulated"]}))
     if args.write:
-        head = args.write.read_text().split("<!-- generated -->")[0] if args.write.exists() \
+        head = (
+            args.write.read_text().split("<!-- generated -->")[0]
+            if args.write.exists()
             else "# Swarmlink scalability\n\n"
+        )
         args.write.write_text(head + "<!-- generated -->\n" + text + "\n")
     return 0
 

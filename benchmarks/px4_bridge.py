@@ -66,11 +66,15 @@ def main() -> None:
                 "wall_10s_sim_bridged_s": bridged,
             }
         )
-    print(f"{'scenario':<14}{'links':>6}{'send+poll/step (us)':>22}"
-          f"{'10 s sim wall plain (s)':>26}{'bridged (s)':>14}")
+    print(
+        f"{'scenario':<14}{'links':>6}{'send+poll/step (us)':>22}"
+        f"{'10 s sim wall plain (s)':>26}{'bridged (s)':>14}"
+    )
     for r in rows:
-        print(f"{r['scenario']:<14}{r['n_links']:>6}{r['send_and_poll_us_per_step']:>22.1f}"
-              f"{r['wall_10s_sim_plain_s']:>26.2f}{r['wall_10s_sim_bridged_s']:>14.2f}")
+        print(
+            f"{r['scenario']:<14}{r['n_links']:>6}{r['send_and_poll_us_per_step']:>22.1f}"
+            f"{r['wall_10s_sim_plain_s']:>26.2f}{r['wall_10s_sim_bridged_s']:>14.2f}"
+        )
     print(json.dumps({"benchmark": "px4_bridge", "results": rows}))
 
 

@@ -1,10 +1,11 @@
 """Simulator speed: physics step cost and closed-loop real-time factor.
 
-Run: .venv/bin/python benchmarks/sim_speed.py [duration_s]
+Run: .venv/bin/python benchmarks/sim_speed.py [duration_s] [repeats]
 For paper-flight and paper-sim: the compiled physics step, and the closed-loop
 real-time factor (simulated s / wall s) with the geometric law and with gmpc, each with
 an outer period in one compiled call (the default) and stepped loop instant by loop
 instant (``Simulation(..., compiled_period=False)``; both fly the same trajectory).
+Each figure is the median of ``repeats`` runs (default 3; all are in the JSON line).
 Prints a table and one JSON line. Not a test: numbers depend on the machine.
 """
 
@@ -35,28 +36,36 @@ def physics_step_us(name: str, n_steps: int = 20_000) -> float:
     return (time.perf_counter() - t0) / n_steps * 1e6
 
 
-def realtime_factor(name: str, controller: str, compiled: bool, duration_s: float) -> float:
-    """Simulated seconds per wall second of a closed-loop run (after a short warm-up)."""
+def realtime_factors(
+    name: str, controller: str, compiled: bool, duration_s: float, repeats: int
+) -> list[float]:
+    """Simulated seconds per wall second of ``repeats`` closed-loop runs (after a short
+    warm-up). This machine is a VM whose speed drifts by tens of percent between
+    seconds, so one run is not a figure: the table gives the median."""
     sc = with_overrides(
         load_scenario(name), duration_s=duration_s, **{"controller.kind": controller}
     )
     Simulation(with_overrides(sc, duration_s=0.1), compiled_period=compiled).run()  # warm up
-    r = Simulation(sc, compiled_period=compiled).run()
-    return r.simulated_s / r.wall_time_s
+    out = []
+    for _ in range(repeats):
+        r = Simulation(sc, compiled_period=compiled).run()
+        out.append(r.simulated_s / r.wall_time_s)
+    return out
 
 
-def measure(name: str, duration_s: float) -> dict[str, object]:
+def measure(name: str, duration_s: float, repeats: int) -> dict[str, object]:
     row: dict[str, object] = {"scenario": name, "physics_step_us": physics_step_us(name)}
     for controller in CONTROLLERS:
         for path, compiled in PATHS.items():
-            rtf = realtime_factor(name, controller, compiled, duration_s)
-            row[f"realtime_factor_{controller}_{path}"] = rtf
+            runs = realtime_factors(name, controller, compiled, duration_s, repeats)
+            row[f"realtime_factor_{controller}_{path}"] = float(np.median(runs))
+            row[f"realtime_factor_{controller}_{path}_runs"] = runs
     return row
 
 
 def print_table(rows: list[dict[str, object]], duration_s: float) -> None:
     heads = [f"{c} {p}" for c in CONTROLLERS for p in PATHS]
-    print(f"closed loop: x real time over {duration_s:g} s flights")
+    print(f"closed loop: x real time over {duration_s:g} s flights, median of the runs")
     print(f"{'scenario':<14}{'physics step (us)':>19}" + "".join(f"{h:>20}" for h in heads))
     for r in rows:
         cells = "".join(
@@ -67,9 +76,11 @@ def print_table(rows: list[dict[str, object]], duration_s: float) -> None:
 
 def main() -> None:
     duration_s = float(sys.argv[1]) if len(sys.argv) > 1 else 10.0
-    rows = [measure(name, duration_s) for name in ("paper-flight", "paper-sim")]
+    repeats = int(sys.argv[2]) if len(sys.argv) > 2 else 3
+    rows = [measure(name, duration_s, repeats) for name in ("paper-flight", "paper-sim")]
     print_table(rows, duration_s)
-    print(json.dumps({"benchmark": "sim_speed", "duration_s": duration_s, "results": rows}))
+    line = {"benchmark": "sim_speed", "duration_s": duration_s, "repeats": repeats}
+    print(json.dumps({**line, "results": rows}))
 
 
 if __name__ == "__main__":
