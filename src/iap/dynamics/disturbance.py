@@ -29,6 +29,7 @@ class DisturbanceModel:
         self._sigma = np.repeat(
             [config.force_random_walk_n_per_sqrt_s, config.torque_random_walk_nm_per_sqrt_s], 3
         )
+        self._walking = bool(np.any(self._sigma))
         self._gusts: list[tuple[float, np.ndarray]] = []
         if config.gust_rate_per_s > 0.0:
             t = rng.exponential(1.0 / config.gust_rate_per_s)
@@ -48,7 +49,7 @@ class DisturbanceModel:
 
     def step(self, t_s: float, dt_s: float) -> np.ndarray:
         """Disturbance wrench (F in N, tau in N m; MP body frame) held over [t, t + dt)."""
-        if np.any(self._sigma):
+        if self._walking:
             decay = np.exp(-dt_s / self.c.walk_time_constant_s)
             self._walk = decay * self._walk + self._sigma * np.sqrt(dt_s) * self._rng.normal(size=6)
         d = self._constant + self._walk

@@ -347,7 +347,7 @@ class Simulation:
         False (with the reason counted) when the state has diverged."""
         plant, state = self.plant, r.state
         p_mp, v_mp = plant.mp_position_m(state), plant.mp_velocity_mps(state)
-        if not (np.all(np.isfinite(state.x)) and np.all(np.isfinite(state.R))):
+        if not (np.isfinite(state.x).all() and np.isfinite(state.R).all()):
             r.counters.diverged_reason = f"non-finite state at t = {t:.3f} s"
             return False
         # a controlled descent starts from where the platform is at its first step
