@@ -16,15 +16,19 @@ Prints a table and one JSON line with the ratios.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from iap.analysis.metrics import summarize
 from iap.control.base import OuterController, PlatformState
+from iap.control.gmpc.acados_solver import cache_root
+from iap.fingerprint import code_fingerprint
 from iap.scenario.loader import load_scenario, with_overrides
 from iap.sim.loop import Simulation
 from iap.so3 import E3, matrix_from_quat_wxyz, vee
@@ -144,16 +148,50 @@ def _failures(stats: dict | None) -> int:
     return int(sum(f.values())) if isinstance(f, dict) else int(f)
 
 
-def run_horizon(horizon: int, duration_s: float, solvers=SOLVERS, log=print) -> dict:
-    sc = bench_scenario(horizon, duration_s)
-    log(f"N = {horizon}: reference closed loop (IPOPT to convergence) ...")
-    ref_sim = Simulation(sc)
-    ref_sim.controller = make_controller("ipopt", ref_sim, sc)
-    ref = ref_sim.run()
+def reference_path(sc) -> Path:
+    """Where the reference closed loop of scenario ``sc`` is kept: next to the solver
+    cache, named by the iap source's fingerprint and the scenario, so any change to
+    either computes it again."""
+    spec = json.dumps({"code": code_fingerprint(), "scenario": sc.model_dump(mode="json")})
+    key = hashlib.sha256(spec.encode()).hexdigest()[:16]
+    return cache_root().parent / "bench" / f"reference-{sc.name}-{key}.npz"
+
+
+def reference_loop(sc, log=print) -> tuple[dict, float]:
+    """The reference closed loop of ``sc`` (gmpc's problem solved to convergence by IPOPT
+    at every step): its trajectory and closed-loop cost. Deterministic, so it is computed
+    once per code and scenario and loaded from :func:`reference_path` afterwards (it is
+    most of the benchmark's time: about 12 min at N = 20, over 30 min at N = 40)."""
+    path = reference_path(sc)
+    if path.is_file():
+        with np.load(path) as z:
+            traj = {k: z[k] for k in z.files if k != _COST_KEY}
+            cost = float(z[_COST_KEY])
+        log(f"{sc.name}: reference closed loop (IPOPT to convergence) from {path}")
+        return traj, cost
+    log(f"{sc.name}: reference closed loop (IPOPT to convergence) ...")
+    sim = Simulation(sc)
+    sim.controller = make_controller("ipopt", sim, sc)
+    ref = sim.run()
     if ref.counters.error:
         raise RuntimeError(f"reference run failed: {ref.counters.error}")
-    ref_cost = closed_loop_cost(sc, ref_sim, ref.trajectory)
-    states = _states(ref_sim, ref.trajectory)
+    traj = {k: np.asarray(v) for k, v in ref.trajectory.items()}
+    cost = closed_loop_cost(sc, sim, traj)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.npz")
+    np.savez(tmp, **traj, **{_COST_KEY: np.array(cost)})
+    tmp.replace(path)  # whole or not at all, also with two benchmarks at once
+    return traj, cost
+
+
+#: the closed-loop cost's entry in a cached reference (trajectory columns never start "__")
+_COST_KEY = "__closed_loop_cost__"
+
+
+def run_horizon(horizon: int, duration_s: float, solvers=SOLVERS, log=print) -> dict:
+    sc = bench_scenario(horizon, duration_s)
+    ref_traj, ref_cost = reference_loop(sc, log)
+    states = _states(Simulation(sc), ref_traj)
     results = {}
     for name in solvers:
         log(f"N = {horizon}: {name} along the reference trajectory ...")

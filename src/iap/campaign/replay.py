@@ -17,9 +17,10 @@ from typing import Any
 
 from iap.analysis.runner import run_to_dir
 from iap.campaign.report import load_rows
-from iap.campaign.runner import SOLVER_PREFIX, code_fingerprint, flatten_summary, load_campaign
+from iap.campaign.runner import SOLVER_PREFIX, flatten_summary, load_campaign
 from iap.campaign.sampling import build_run
 from iap.errors import CampaignError
+from iap.fingerprint import code_fingerprint
 
 WALL_CLOCK_FIELDS = {"wall_time_s", "realtime_factor"}
 

@@ -34,6 +34,7 @@ from typing import Any
 from iap.campaign.sampling import CampaignSpec, build_run, initial_errors, sample_params
 from iap.campaign.store import ResultStore
 from iap.errors import CampaignError
+from iap.fingerprint import code_fingerprint
 
 CAMPAIGN_FILE = "campaign.json"
 FORMAT_VERSION = 1
@@ -93,21 +94,6 @@ def error_fields(message: str, tb: str = "") -> dict[str, Any]:
 
 
 # ---- the campaign folder ---------------------------------------------------------------
-
-
-def code_fingerprint() -> str:
-    """sha256 of the installed iap package's source (.py, .toml): a replay is exact only
-    with the code the campaign ran."""
-    import hashlib
-
-    import iap
-
-    root = Path(iap.__file__).parent
-    h = hashlib.sha256()
-    for f in sorted(root.rglob("*")):
-        if f.suffix in (".py", ".toml") and "__pycache__" not in f.parts:
-            h.update(str(f.relative_to(root)).encode() + b"\0" + f.read_bytes())
-    return h.hexdigest()[:16]
 
 
 @dataclass(frozen=True)

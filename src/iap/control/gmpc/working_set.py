@@ -207,8 +207,8 @@ class WorkingSetRows:
 
     def _send(self, solver: ChannelBackend, chosen: np.ndarray) -> None:
         """Send the stages whose working set or rows changed (every stage the first
-        time, with lg); each field's rows are gathered for all of them at once, already
-        in the column-major order acados reads."""
+        time, with lg); each field's rows are gathered for all of them at once and sent
+        in one call (:meth:`ChannelBackend.set_stage_constraints`)."""
         first = self._sent is None
         changed = (
             np.ones(self.N, dtype=bool) if self._sent is None else np.any(chosen != self._sent, 1)
