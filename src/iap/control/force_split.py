@@ -30,6 +30,7 @@ planned attitude R_k: the same accelerations as z for any command.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from iap.model.types import FloatArray
 
@@ -103,9 +104,21 @@ class ForceSplitFilter:
         H = self._H  # [F | I | R]: the measurement's sensitivity to (gamma, d_w, d_b)
         H[:, 0] = F
         H[:, 4:7] = R
-        PHt = self.P @ H.T
-        S = H @ PHt + noise_var * np.eye(3)
-        K = np.linalg.solve(S, PHt.T).T  # S symmetric
-        self.x = self.x + K @ (z - H @ self.x)
-        self.P = self.P - K @ S @ K.T
-        self.P = 0.5 * (self.P + self.P.T)
+        self.x, self.P = _kalman_update(
+            self.x, self.P, H, np.asarray(z, dtype=float), float(noise_var)
+        )
+
+
+@njit(cache=True)
+def _kalman_update(
+    x: FloatArray, P: FloatArray, H: FloatArray, z: FloatArray, noise_var: float
+) -> tuple[FloatArray, FloatArray]:
+    """The measurement update of the module docstring: S = H P H^T + r I,
+    K = P H^T S^-1, x + K (z - H x) and P - K S K^T (symmetrised); new arrays. One
+    compiled call: in numpy its dozen small products cost about 70 us a step."""
+    PHt = P @ H.T
+    S = H @ PHt + noise_var * np.eye(H.shape[0])
+    K = np.linalg.solve(S, PHt.T).T  # S symmetric
+    x_new = x + K @ (z - H @ x)
+    P_new = P - K @ S @ K.T
+    return x_new, 0.5 * (P_new + P_new.T)
