@@ -77,10 +77,8 @@ class WrenchBounds:
         h = np.hypot(F[0], F[1])
         if h > self.force_horizontal_max_n:
             F[:2] *= self.force_horizontal_max_n / h
-        F[2] = np.clip(
-            F[2],
-            -self.hover_force_n - self.force_vertical_max_n,
-            -self.hover_force_n + self.force_vertical_max_n,
-        )
+        lo = -self.hover_force_n - self.force_vertical_max_n
+        hi = -self.hover_force_n + self.force_vertical_max_n
+        F[2] = min(max(F[2], lo), hi)  # np.clip of one number (NaN stays NaN)
         u[:3] = R0.T @ F if self.force_frame == "world" else F
         return u

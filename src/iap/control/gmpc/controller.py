@@ -741,7 +741,7 @@ class GmpcController(OuterController):
         A solve over its time budget is counted; it fails only when enforced."""
         if not status.usable:
             return "status"
-        if not (np.all(np.isfinite(tau)) and np.all(np.isfinite(F_world))):
+        if not (np.isfinite(tau).all() and np.isfinite(F_world).all()):
             return "nan"
         if elapsed_s > self.budget_s and not first:
             self._over_budget += 1

@@ -152,8 +152,9 @@ class WorkingSetRows:
                 continue
             if name in self._shared:  # one matrix for every stage (residuals' fast path)
                 self._shared[name] = new.ndim == 2
-            new = np.broadcast_to(new, store.shape)
-            changed = np.any(store != new, axis=tuple(range(1, new.ndim)))
+            if new.shape != store.shape:
+                new = np.broadcast_to(new, store.shape)
+            changed = (store != new).reshape(len(store), -1).any(axis=1)
             if np.any(changed):
                 store[changed] = new[changed]
                 self._dirty[name] |= changed
