@@ -57,6 +57,7 @@ class Allocator(ABC):
         self.fixed_force_body_n: dict[int, FloatArray] = {}  # excluded, still pushing
         self.kept: IntArray = np.arange(model.n)
         self._rebuild()
+        rotations_minimal_from_e3(E3[None])  # compiled (or loaded) now, not in a step
 
     # ---- exclusion --------------------------------------------------------------------
     def _kept_columns(self, excluded: Collection[int]) -> IntArray:

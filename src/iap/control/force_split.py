@@ -58,6 +58,7 @@ class ForceSplitFilter:
         self.prior_var = np.diag([gain_prior**2] + [prior_n**2] * 6)
         self._H = np.zeros((3, 7))
         self._H[:, 1:4] = np.eye(3)
+        _kalman_update(np.zeros(7), np.eye(7), self._H, np.zeros(3), 1.0)  # compiled now
         self.reset(None, None, None)
 
     def reset(

@@ -79,6 +79,25 @@ class MotorFaultDetector:
             ]
         )
 
+        # compiled (or loaded) now, not at the first loop instant: one instant on scratch
+        scratch = np.zeros((3, self.n))
+        due = np.zeros(self.n, dtype=bool)
+        limits, thrust_range = self._limits, self._thrust_range
+        _detector_step(
+            scratch,
+            scratch[0],
+            scratch[1],
+            self.tau_s,
+            thrust_range,
+            limits,
+            scratch[2],
+            scratch[2],
+            self._failed,
+            0.0,
+            compare,
+            due,
+        )
+
     @property
     def peak_ratio(self) -> np.ndarray:
         """Largest |r| / threshold of each sub-UAV while not failed (the margin to a

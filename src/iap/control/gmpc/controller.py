@@ -57,7 +57,7 @@ from iap.control.gmpc.problem import (
 )
 from iap.control.gmpc.settings import geometric_gains, gmpc_settings, outer_rate_hz
 from iap.control.gmpc.terminal import TerminalSet
-from iap.control.gmpc.warm_start import shifted_rows
+from iap.control.gmpc.warm_start import compile_kernel, shifted_rows
 from iap.control.gmpc.working_set import WorkingSetRows, blocks_of
 from iap.control.solver_stats import solve_time_stats
 from iap.errors import FieldError
@@ -169,6 +169,7 @@ class GmpcController(OuterController):
             self.trans_ocp.x.shape[0],
             3,
         )
+        compile_kernel()  # the warm start's, before the first step (the working sets': above)
         self._use_terminal_sets(*terminal_sets(scenario, model, self.plan, target))
         t0 = time.perf_counter()
         solver_cls = BACKENDS[backend]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -19,6 +20,13 @@ def shifted_rows(A: FloatArray, s: float) -> FloatArray:
     out = np.empty_like(A)
     _shifted_into(out, A, float(s))
     return out
+
+
+@functools.cache
+def compile_kernel() -> None:
+    """Compile (or load) :func:`_shifted_into` once per process, before the first step
+    needs it (the controller calls this when it is built)."""
+    shifted_rows(np.zeros((2, 1)), 0.5)
 
 
 @njit(cache=True)

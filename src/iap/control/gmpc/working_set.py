@@ -29,6 +29,7 @@ blocks (:class:`RowBlock`): a block either goes to the solver whole or through
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -127,6 +128,7 @@ class WorkingSetRows:
         self._dirty = {f: np.ones(N, dtype=bool) for f in ("C", "D", "ug")}
         self._shared = {"C": True, "D": True}  # the same C (D) on every stage
         self.resolves = 0  # QPs solved again because a row was missing
+        compile_kernels()
 
     def soft_rows(self, n_soft_full: int) -> int:
         """The solver's number of leading soft rows, for the full layout's ``n_soft_full``."""
@@ -188,7 +190,8 @@ class WorkingSetRows:
         indices."""
         N, k = self.N, self.k
         self._score[:, : self.n_full] = score
-        padded = self._score[:, self._pad]  # (N, blocks, longest)
+        # (N, blocks, longest); C order, the layout the kernels are compiled for
+        padded = np.ascontiguousarray(self._score[:, self._pad])
         if hysteresis and self._sent_pad is not None:
             top = self._sent_pad.copy()
             swap = np.empty(top.shape[:2], dtype=bool)
@@ -266,6 +269,26 @@ class WorkingSetRows:
 
 
 # ---- compiled kernels (numba): the per-step bookkeeping, stage by stage ---------------
+@functools.cache
+def compile_kernels() -> None:
+    """Compile (or load from numba's cache) every kernel below for the array types the
+    bookkeeping passes them, once per process, when the first working set is built: a
+    kernel compiled on its first call would stall that step by 0.1–0.3 s (seen as one
+    270 ms step in a benchmark). Shapes do not matter to numba, types and layouts do."""
+
+    def ints(*shape: int) -> IntArray:
+        return np.zeros(shape, dtype=np.int64)
+
+    r = np.zeros((1, 2))
+    stage = np.zeros((1, 2, 1))
+    _residuals_into(r, r, stage, True, np.zeros((2, 1)), stage, False, np.zeros((1, 1)))
+    _swaps_into(np.zeros((1, 1), dtype=bool), np.zeros((1, 1, 2)), ints(1, 1, 1), 0.0)
+    _missing_into(np.zeros((1, 2), dtype=bool), r, ints(1, 1), 0.0)
+    every_row = np.broadcast_to(np.arange(1), (1, 1))  # an unscreened channel's choice
+    for chosen in (ints(1, 1), every_row):
+        _gather_into(np.zeros((1, 1, 1)), stage, ints(1), chosen)
+
+
 @njit(cache=True)
 def _residuals_into(
     r: FloatArray,
