@@ -27,6 +27,7 @@ harm).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -78,25 +79,7 @@ class MotorFaultDetector:
                 cfg.persistence_s - 1e-9,
             ]
         )
-
-        # compiled (or loaded) now, not at the first loop instant: one instant on scratch
-        scratch = np.zeros((3, self.n))
-        due = np.zeros(self.n, dtype=bool)
-        limits, thrust_range = self._limits, self._thrust_range
-        _detector_step(
-            scratch,
-            scratch[0],
-            scratch[1],
-            self.tau_s,
-            thrust_range,
-            limits,
-            scratch[2],
-            scratch[2],
-            self._failed,
-            0.0,
-            compare,
-            due,
-        )
+        compile_kernel()  # now, not at the first loop instant
 
     @property
     def peak_ratio(self) -> np.ndarray:
@@ -178,6 +161,17 @@ class MotorFaultDetector:
             "peak_residual_over_threshold": self.peak_ratio.tolist(),
             "peak_time_over_threshold_s": self.peak_over_s.tolist(),
         }
+
+
+@functools.cache
+def compile_kernel() -> None:
+    """Compile (or load from numba's cache) :func:`_detector_step` once per process,
+    for the array types :meth:`MotorFaultDetector.update` passes: one instant on
+    scratch arrays."""
+    v, flags = np.zeros(1), np.zeros(1, dtype=bool)
+    _detector_step(
+        np.zeros((3, 1)), v, v, v, np.zeros((2, 1)), np.ones(4), v, v, flags, 0.0, True, flags
+    )
 
 
 @njit(cache=True)

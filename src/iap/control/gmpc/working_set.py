@@ -126,7 +126,6 @@ class WorkingSetRows:
         self._sent: np.ndarray | None = None  # (N, n_rows) full-row indices in the solver
         self._sent_pad: np.ndarray | None = None  # (N, blocks, k) the same, padded entries
         self._dirty = {f: np.ones(N, dtype=bool) for f in ("C", "D", "ug")}
-        self._shared = {"C": True, "D": True}  # the same C (D) on every stage
         self.resolves = 0  # QPs solved again because a row was missing
         compile_kernels()
 
@@ -152,8 +151,6 @@ class WorkingSetRows:
         for name, new, store in (("C", C, self._C), ("D", D, self._D), ("ug", ug, self._ug)):
             if new is None:
                 continue
-            if name in self._shared:  # one matrix for every stage (residuals' fast path)
-                self._shared[name] = new.ndim == 2
             if new.shape != store.shape:
                 new = np.broadcast_to(new, store.shape)
             changed = (store != new).reshape(len(store), -1).any(axis=1)
@@ -168,16 +165,8 @@ class WorkingSetRows:
     def residuals(self, X: FloatArray, U: FloatArray) -> FloatArray:
         """(N, n_full): C x_k + D u_k - ug_k at the stages of (X, U); > 0 is violated."""
         r = np.empty((self.N, self.n_full))
-        _residuals_into(
-            r,
-            self._ug,
-            self._C,
-            self._shared["C"],
-            np.ascontiguousarray(X, dtype=float),
-            self._D,
-            self._shared["D"],
-            np.ascontiguousarray(U, dtype=float),
-        )
+        X, U = np.ascontiguousarray(X, dtype=float), np.ascontiguousarray(U, dtype=float)
+        _residuals_into(r, self._ug, self._C, X, self._D, U)
         return r
 
     # ---- the working set -----------------------------------------------------------
@@ -281,7 +270,7 @@ def compile_kernels() -> None:
 
     r = np.zeros((1, 2))
     stage = np.zeros((1, 2, 1))
-    _residuals_into(r, r, stage, True, np.zeros((2, 1)), stage, False, np.zeros((1, 1)))
+    _residuals_into(r, r, stage, np.zeros((2, 1)), stage, np.zeros((1, 1)))
     _swaps_into(np.zeros((1, 1), dtype=bool), np.zeros((1, 1, 2)), ints(1, 1, 1), 0.0)
     _missing_into(np.zeros((1, 2), dtype=bool), r, ints(1, 1), 0.0)
     every_row = np.broadcast_to(np.arange(1), (1, 1))  # an unscreened channel's choice
@@ -291,26 +280,17 @@ def compile_kernels() -> None:
 
 @njit(cache=True)
 def _residuals_into(
-    r: FloatArray,
-    ug: FloatArray,
-    C: FloatArray,
-    C_shared: bool,
-    X: FloatArray,
-    D: FloatArray,
-    D_shared: bool,
-    U: FloatArray,
+    r: FloatArray, ug: FloatArray, C: FloatArray, X: FloatArray, D: FloatArray, U: FloatArray
 ) -> None:
     """r (N, n_full) = C_k x_k + D_k u_k - ug_k, the products summed column by column
-    (C then D); ``*_shared``: the matrix of stage 0 serves every stage."""
+    (C then D)."""
     for k in range(r.shape[0]):
-        Ck = C[0] if C_shared else C[k]
-        Dk = D[0] if D_shared else D[k]
         for i in range(r.shape[1]):
             acc = -ug[k, i]
             for j in range(X.shape[1]):
-                acc += Ck[i, j] * X[k, j]
+                acc += C[k, i, j] * X[k, j]
             for j in range(U.shape[1]):
-                acc += Dk[i, j] * U[k, j]
+                acc += D[k, i, j] * U[k, j]
             r[k, i] = acc
 
 
