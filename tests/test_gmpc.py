@@ -387,12 +387,19 @@ def test_failover_replays_the_step_into_the_robust_twin(monkeypatch):
     pair.set_matrix(0, "D", np.ones((1, 1)))
     pair.set_params(2, np.arange(3.0))
     pair.set_x0([1.0, 2.0])
+    pair.set_params_stages(np.arange(12.0).reshape(4, 3) + 10)  # stage 2's again, then
+    pair.set_params(2, np.arange(3.0) + 1)  # the latest value counts
+    pair.set_stage_constraints([0, 2], "D", np.full((2, 1, 1), 7.0))
+    pair.set_stage_constraints([1, 2], "ug", np.array([[3.0], [4.0]]))
+    pair.set_constraint(3, "ug", [5.0, 6.0])  # the terminal stage's, of its own shape
     pair.set_iterate(np.zeros((4, 2)), np.full((3, 1), 0.5))
     assert pair.solve() is SolveStatus.OK and pair.failovers == 0
     assert ("cost", 3, "W") in pair.safe.data and len(pair.safe.data) == 1  # cost: both
     pair.fast.status = SolveStatus.QP_FAILURE
     assert pair.solve() is SolveStatus.OK and pair.failovers == 1
-    assert pair.safe.data.keys() == pair.fast.data.keys()  # the step replayed
+    assert pair.safe.data.keys() == pair.fast.data.keys()  # the step replayed, every value
+    for key, value in pair.fast.data.items():
+        assert np.array_equal(pair.safe.data[key], value), key
     assert pair.get_u0() == 0.5 and pair.fast.iterate is not None  # fast continues
     pair.safe.status = SolveStatus.NAN
     assert pair.solve() is SolveStatus.NAN and pair.failovers == 2

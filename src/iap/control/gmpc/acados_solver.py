@@ -35,9 +35,9 @@ import numpy as np
 from iap.control.gmpc import problem as problem_module
 from iap.control.gmpc import stage_io
 from iap.control.gmpc.acados_env import acados_install_dir, acados_template
-from iap.control.gmpc.backend import SolveStatus
+from iap.control.gmpc.backend import ChannelBackend, SolveStatus
 from iap.control.gmpc.problem import ChannelOcp
-from iap.model.types import FloatArray, IntArray
+from iap.model.types import BoolArray, FloatArray, IntArray
 
 log = logging.getLogger(__name__)
 
@@ -366,6 +366,45 @@ def _quiet_fds() -> Iterator[None]:
             os.close(fd)
 
 
+class StageRecord:
+    """The latest value of every (field, stage) a backend was given: per field one
+    array over the stages (N + 1 rows) and which stages were set. Replayed into another
+    backend, it gives that one the same data (each (field, stage) is independent, so
+    the latest values are all that counts): the failover's twin. "p" holds the
+    parameters, "x0" the initial state (stage 0), any other field a bound or a matrix."""
+
+    def __init__(self, horizon: int):
+        self.N = horizon
+        self._values: dict[str, FloatArray] = {}
+        self._set: dict[str, BoolArray] = {}
+
+    def put(self, field: str, stages: Sequence[int] | IntArray, values: FloatArray) -> None:
+        """``values`` (len(stages), ...): one row per stage. A bound or matrix of the
+        terminal stage, whose shape differs, is kept apart ("<field>_e")."""
+        if field != "p" and len(stages) == 1 and stages[0] == self.N:
+            field += "_e"
+        store = self._values.get(field)
+        if store is None:
+            store = self._values[field] = np.zeros((self.N + 1, *np.shape(values)[1:]))
+            self._set[field] = np.zeros(self.N + 1, dtype=bool)
+        store[stages] = values
+        self._set[field][stages] = True
+
+    def replay(self, into: ChannelBackend) -> None:
+        """Every recorded value, stage by stage, into the backend ``into``."""
+        for key, store in self._values.items():
+            field = key.removesuffix("_e")
+            for i in np.flatnonzero(self._set[key]).tolist():
+                if field == "p":
+                    into.set_params(i, store[i])
+                elif field == "x0":
+                    into.set_x0(store[i])
+                elif field in ("C", "D"):
+                    into.set_matrix(i, field, store[i])
+                else:
+                    into.set_constraint(i, field, store[i])
+
+
 class FailoverChannelSolver:
     """HPIPM in its fast mode, with a twin in its robust mode for the rare QP it fails
     (a ChannelBackend).
@@ -387,8 +426,7 @@ class FailoverChannelSolver:
         self.name = self.fast.name
         self.build_time_s = self.fast.build_time_s + self.safe.build_time_s
         self.built_now = self.fast.built_now or self.safe.built_now
-        # (method, stage, field) -> its arguments
-        self._calls: dict[tuple[str, int, str], tuple[Any, ...]] = {}
+        self._record = StageRecord(horizon)  # what the twin is given when it takes over
         self._guess: tuple[FloatArray, FloatArray] | None = None
         self._active = self.fast
         self.failovers = 0
@@ -403,34 +441,29 @@ class FailoverChannelSolver:
         self.safe.set_cost(stage, field, value)
 
     def set_params(self, stage: int, p: FloatArray) -> None:
-        self._calls[("set_params", stage, "")] = (stage, p)
+        self._record.put("p", [stage], np.asarray(p, dtype=float)[None])
         self.fast.set_params(stage, p)
 
     def set_params_stages(self, P: FloatArray) -> None:
-        P = np.array(P, dtype=float)  # remembered stage by stage, as set_params would be
-        self._calls.update(((("set_params", i, ""), (i, p)) for i, p in enumerate(P)))
+        self._record.put("p", np.arange(len(P)), P)
         self.fast.set_params_stages(P)
 
     def set_stage_constraints(
         self, stages: Sequence[int] | IntArray, field: str, values: FloatArray
     ) -> None:
-        method = "set_matrix" if field in ("C", "D") else "set_constraint"
-        values = np.array(values, dtype=float)
-        at = np.asarray(stages).tolist()
-        pairs = zip(at, values, strict=True)
-        self._calls.update((((method, i, field), (i, field, v)) for i, v in pairs))
+        self._record.put(field, stages, values)
         self.fast.set_stage_constraints(stages, field, values)
 
     def set_x0(self, x0: FloatArray) -> None:
-        self._calls[("set_x0", 0, "")] = (x0,)
+        self._record.put("x0", [0], np.asarray(x0, dtype=float)[None])
         self.fast.set_x0(x0)
 
     def set_constraint(self, stage: int, field: str, value: FloatArray) -> None:
-        self._calls[("set_constraint", stage, field)] = (stage, field, np.array(value, float))
+        self._record.put(field, [stage], np.asarray(value, dtype=float)[None])
         self.fast.set_constraint(stage, field, value)
 
     def set_matrix(self, stage: int, field: str, value: FloatArray) -> None:
-        self._calls[("set_matrix", stage, field)] = (stage, field, np.array(value, float))
+        self._record.put(field, [stage], np.asarray(value, dtype=float)[None])
         self.fast.set_matrix(stage, field, value)
 
     def set_iterate(self, X: FloatArray, U: FloatArray) -> None:
@@ -447,8 +480,7 @@ class FailoverChannelSolver:
         if status.usable:
             return status
         self.failovers += 1
-        for (method, _, _), args in self._calls.items():
-            getattr(self.safe, method)(*args)
+        self._record.replay(self.safe)
         if self._guess is not None:
             self.safe.set_iterate(*self._guess)
         status = self.safe.solve()
