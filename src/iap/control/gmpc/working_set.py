@@ -118,6 +118,7 @@ class WorkingSetRows:
         self._slot_pos = np.array(slot_pos).reshape(len(screened), self.k)
         self._score = np.full((horizon, self.n_full + 1), -np.inf)  # column n_full: padding
         self._block_ix = np.arange(len(screened))[None, :, None]  # index grid (N, blocks, k)
+        self._pad_shape = (horizon, *self._pad.shape)
         N = horizon
         self._C = np.zeros((N, self.n_full, nx))
         self._D = np.zeros((N, self.n_full, nu))
@@ -177,10 +178,14 @@ class WorkingSetRows:
         ``SWAP_HYSTERESIS`` above the worst one in (fewer resends; the check at the
         solution keeps the result exact either way). Returns (N, n_rows) full-row
         indices."""
-        N, k = self.N, self.k
         self._score[:, : self.n_full] = score
         # (N, blocks, longest); C order, the layout the kernels are compiled for
-        padded = np.ascontiguousarray(self._score[:, self._pad])
+        return self._choose_padded(np.ascontiguousarray(self._score[:, self._pad]), hysteresis)
+
+    def _choose_padded(self, padded: FloatArray, hysteresis: bool) -> np.ndarray:
+        """:meth:`_choose` from the screened blocks' scores, padded (N, blocks, longest;
+        -inf where padding)."""
+        N, k = self.N, self.k
         if hysteresis and self._sent_pad is not None:
             top = self._sent_pad.copy()
             swap = np.empty(top.shape[:2], dtype=bool)
@@ -231,8 +236,11 @@ class WorkingSetRows:
 
     def load(self, solver: ChannelBackend, X: FloatArray, U: FloatArray) -> None:
         """Choose the working sets at the guess (X, U) and send what changed."""
-        if self.screened:
-            chosen = self._choose(self._scaled(self.residuals(X, U)), hysteresis=True)
+        if self.screened:  # the screened rows' scaled residuals, in one compiled call
+            padded = np.empty(self._pad_shape)
+            X, U = np.ascontiguousarray(X, dtype=float), np.ascontiguousarray(U, dtype=float)
+            _padded_scores_into(padded, self._pad, self._ug, self._C, X, self._D, U)
+            chosen = self._choose_padded(padded, hysteresis=True)
         else:
             chosen = np.broadcast_to(np.arange(self.n_full), (self.N, self.n_full))
         self._send(solver, chosen)
@@ -271,6 +279,7 @@ def compile_kernels() -> None:
     r = np.zeros((1, 2))
     stage = np.zeros((1, 2, 1))
     _residuals_into(r, r, stage, np.zeros((2, 1)), stage, np.zeros((1, 1)))
+    _padded_scores_into(np.zeros((1, 1, 1)), ints(1, 1), r, stage, np.zeros((2, 1)), stage, r)
     _swaps_into(np.zeros((1, 1), dtype=bool), np.zeros((1, 1, 2)), ints(1, 1, 1), 0.0)
     _missing_into(np.zeros((1, 2), dtype=bool), r, ints(1, 1), 0.0)
     every_row = np.broadcast_to(np.arange(1), (1, 1))  # an unscreened channel's choice
@@ -292,6 +301,35 @@ def _residuals_into(
             for j in range(U.shape[1]):
                 acc += D[k, i, j] * U[k, j]
             r[k, i] = acc
+
+
+@njit(cache=True)
+def _padded_scores_into(
+    padded: FloatArray,
+    pad: IntArray,
+    ug: FloatArray,
+    C: FloatArray,
+    X: FloatArray,
+    D: FloatArray,
+    U: FloatArray,
+) -> None:
+    """padded (N, blocks, longest) = the scaled residual (C_k x_k + D_k u_k - ug_k) /
+    max(|ug_k|, 1e-9) of full row pad[b, m] (the arithmetic of :func:`_residuals_into`
+    and ``WorkingSetRows._scaled``), -inf where pad is padding (index n_full)."""
+    n_full = ug.shape[1]
+    for k in range(padded.shape[0]):
+        for b in range(padded.shape[1]):
+            for m in range(padded.shape[2]):
+                i = pad[b, m]
+                if i == n_full:
+                    padded[k, b, m] = -np.inf
+                    continue
+                acc = -ug[k, i]
+                for j in range(X.shape[1]):
+                    acc += C[k, i, j] * X[k, j]
+                for j in range(U.shape[1]):
+                    acc += D[k, i, j] * U[k, j]
+                padded[k, b, m] = acc / max(abs(ug[k, i]), 1e-9)
 
 
 @njit(cache=True)
