@@ -57,6 +57,7 @@ class WrenchEstimator:
         self.M_inv = np.linalg.inv(self.M)
         self.tau_F = np.asarray(lag.force_s, dtype=float)
         self.tau_T = np.asarray(lag.torque_s, dtype=float)
+        self._lag_F, self._lag_T = _LagStep(self.tau_F), _LagStep(self.tau_T)
         self.tau_obs = observer_time_constant_s
         self.split = force_split if observer_time_constant_s is not None else None
         self.reset()
@@ -108,8 +109,8 @@ class WrenchEstimator:
         T = state.t_s - last.t_s
         if T <= 0:
             return
-        F_mean, self.F_a = _lag_step(self.F_a, self.F_c, self.tau_F, T)
-        T_mean, self.T_a = _lag_step(self.T_a, self.T_c, self.tau_T, T)
+        F_mean, self.F_a = self._lag_F.step(self.F_a, self.F_c, T)
+        T_mean, self.T_a = self._lag_T.step(self.T_a, self.T_c, T)
         if self.tau_obs is None:
             return
         v_pred = last.v_mps + T * (self.g * E3 + (F_mean + self.d_F) / self.m)
@@ -125,12 +126,22 @@ class WrenchEstimator:
         self.d_T = self.d_T + gain * self.M @ (state.w_radps - w_pred) / T
 
 
-def _lag_step(
-    x: FloatArray, u: FloatArray, tau: FloatArray, T: float
-) -> tuple[FloatArray, FloatArray]:
-    """(mean over T, value after T) of x' = (u - x) / tau per axis, u held."""
-    lag = tau > 0  # no lag: x follows u at once (no division by tau, T > 0 here)
-    e = np.where(lag, np.exp(-T / np.where(lag, tau, 1.0)), 0.0)
-    share = np.where(lag, tau * (1 - e) / T, 0.0)  # (1/T) int_0^T exp(-t/tau) dt
-    x_next = u + (x - u) * e
-    return u + (x - u) * share, x_next
+class _LagStep:
+    """x' = (u - x) / tau per axis over a step T with u held; the step's factors are
+    kept for the last T (the loop's period repeats)."""
+
+    def __init__(self, tau: FloatArray):
+        self.tau = tau
+        self._T: float | None = None
+        self._e = self._share = np.zeros_like(tau)
+
+    def step(self, x: FloatArray, u: FloatArray, T: float) -> tuple[FloatArray, FloatArray]:
+        """(mean over T, value after T)."""
+        if T != self._T:
+            tau = self.tau
+            lag = tau > 0  # no lag: x follows u at once (no division by tau, T > 0 here)
+            self._e = np.where(lag, np.exp(-T / np.where(lag, tau, 1.0)), 0.0)
+            self._share = np.where(lag, tau * (1 - self._e) / T, 0.0)  # (1/T) int exp(-t/tau)
+            self._T = T
+        gap = x - u
+        return u + gap * self._share, u + gap * self._e

@@ -75,7 +75,7 @@ class ForceSplitFilter:
     @property
     def gamma(self) -> float:
         """Thrust-to-mass error k m_t / m_p - 1 (0: the model's), clipped to +-0.5."""
-        return float(np.clip(self.x[0], -GAMMA_LIMIT, GAMMA_LIMIT))
+        return min(max(float(self.x[0]), -GAMMA_LIMIT), GAMMA_LIMIT)  # np.clip's, in floats
 
     @property
     def world_part(self) -> FloatArray:

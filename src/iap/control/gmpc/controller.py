@@ -188,6 +188,7 @@ class GmpcController(OuterController):
         self.setup_time_s = time.perf_counter() - t0
         # excluded set -> Reconfigured (reconfigure)
         self._reconfig_cache: dict[CacheKey, Reconfigured] = {}
+        self._stacked = _StackedReferences()
         # what reconfigure() returns to when every sub-UAV flies again
         self._plan_full = (self.plan, self.terminal_r, self.terminal_t, self.bounds)
         self._reconfigurations: list[dict[str, Any]] = []
@@ -547,9 +548,9 @@ class GmpcController(OuterController):
                 extra["m"] = np.array([est.plan_mass()])
         return self._trans_params_base.pack_stages(
             len(refs),
-            p_ref=np.array([r.p_m for r in refs]),
-            v_ref=np.array([r.v_mps for r in refs]),
-            a_ref=np.array([r.a_mps2 for r in refs]),
+            p_ref=self._stacked(refs, "p_m"),
+            v_ref=self._stacked(refs, "v_mps"),
+            a_ref=self._stacked(refs, "a_mps2"),
             F_prev=self._F_prev,
             **extra,
         )
@@ -568,8 +569,8 @@ class GmpcController(OuterController):
     def _set_rot_params(self, refs: list[Reference]) -> None:
         P = self._rot_params.pack_stages(
             len(refs),
-            R_ref=np.array([r.R for r in refs]),
-            w_ref=np.array([r.w_radps for r in refs]),
+            R_ref=self._stacked(refs, "R"),
+            w_ref=self._stacked(refs, "w_radps"),
             d_tau=self.estimator.d_T,
         )
         self.rot.set_params_stages(P)
@@ -868,3 +869,21 @@ def _commanded_bounds(bounds: WrenchBounds, thrust_gain_max: float) -> WrenchBou
         force_horizontal_max_n=bounds.force_horizontal_max_n / thrust_gain_max,
         force_vertical_max_n=bounds.force_vertical_max_n / thrust_gain_max,
     )
+
+
+class _StackedReferences:
+    """Each field of a horizon's references stacked over its stages (len(refs), ...),
+    kept while the horizon holds the same Reference objects (frozen; a held target
+    gives the same object at every stage and step): a held reference is stacked once."""
+
+    def __init__(self) -> None:
+        self._kept: dict[tuple[int, str], tuple[list[Reference], FloatArray]] = {}
+
+    def __call__(self, refs: Sequence[Reference], name: str) -> FloatArray:
+        key = (len(refs), name)
+        kept = self._kept.get(key)
+        if kept is not None and all(a is b for a, b in zip(kept[0], refs, strict=True)):
+            return kept[1]
+        out = np.array([getattr(r, name) for r in refs])
+        self._kept[key] = (list(refs), out)
+        return out
