@@ -396,10 +396,9 @@ class GmpcController(OuterController):
             ug[rows["lead"]] = self.plan.force_lead_n
         ug_stages = np.tile(ug, (N, 1))
         ug_stages[0, :N_SPEED_FACETS] = -H_LOWER  # the measured speed is not a decision
-        self._D_trans = D  # producible rows filled per stage by _set_producible_rows
-        self._ws_trans.set_rows(C=C, ug=ug_stages)  # sent per step (working sets)
-        if not self.n_w:
-            self._ws_trans.set_rows(D=D)
+        # sent per step (working sets); the producible rows of D are filled per stage by
+        # _set_producible_rows
+        self._ws_trans.set_rows(C=C, D=D, ug=ug_stages)
         self.trans.set_matrix(N, "C", C[:N_SPEED_FACETS])
         self.trans.set_constraint(N, "lg", H_LOWER * np.ones(N_SPEED_FACETS))
         self.trans.set_constraint(N, "ug", v_bounds)
@@ -409,9 +408,9 @@ class GmpcController(OuterController):
         assert self.plan.producible is not None  # called only with n_w rows
         A = self.plan.producible.force_normals
         R = X_rot_plan[: self.N, 0:9].reshape(self.N, 3, 3)
-        D = np.repeat(self._D_trans[None], self.N, axis=0)
-        D[:, self._rows["producible"]] = np.matmul(A, R.transpose(0, 2, 1))
-        self._ws_trans.set_rows(D=D)
+        self._ws_trans.set_row_block(
+            "D", self._rows["producible"], np.matmul(A, R.transpose(0, 2, 1))
+        )
 
     # ---- reconfiguration after a failed sub-UAV (iap.faults; docs/faults.md) ------------
     def reconfigure(

@@ -159,6 +159,15 @@ class WorkingSetRows:
                 store[changed] = new[changed]
                 self._dirty[name] |= changed
 
+    def set_row_block(self, field: str, rows: slice, values: FloatArray) -> None:
+        """The full rows ``rows`` of "C" or "D", per stage (N, len(rows), cols); as
+        :meth:`set_rows` for the rest of the rows unchanged."""
+        block = (self._C if field == "C" else self._D)[:, rows]
+        changed = (block != values).reshape(self.N, -1).any(axis=1)
+        if np.any(changed):
+            block[changed] = values[changed]
+            self._dirty[field] |= changed
+
     def invalidate(self) -> None:
         """Send every stage again on the next load (the solver forgot its data)."""
         self._sent = self._sent_pad = None
