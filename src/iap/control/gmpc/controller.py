@@ -151,23 +151,21 @@ class GmpcController(OuterController):
         # ... and the mass m_t / (1 + gamma) (U in the body frame is set about m_t's
         # hover, so there the thrust-to-mass error stays in the force)
         self._plan_mass = self.frame == "world" and self.estimator.split is not None
-        self._rows = self._row_layout()
-        # the working sets of facets (iap.control.gmpc.working_set); IPOPT carries all
+        self._rot_layout, self._trans_layout = self._rot_row_layout(), self._trans_row_layout()
+        # the working sets of facets (iap.control.gmpc.working_set); IPOPT carries all;
+        # every block but the lead rows is a polytope's facets, screened
         keep = cfg.facet_working_set if backend == "acados" else 0
-        n_applied = N_TORQUE_FACETS if self.with_lag else 0
-        n_lead = N_LEAD_ROWS if self.with_lag else 0
-        rot_blocks = [("torque", N_TORQUE_FACETS, True), ("applied", n_applied, True)]
-        self._ws_rot = WorkingSetRows(
-            blocks_of([*rot_blocks, ("lead", n_lead, False)], keep),
-            self.N,
-            self.rot_ocp.x.shape[0],
-            3,
-        )
-        self._ws_trans = WorkingSetRows(
-            blocks_of([(k, s.stop - s.start, k != "lead") for k, s in self._rows.items()], keep),
-            self.N,
-            self.trans_ocp.x.shape[0],
-            3,
+        self._ws_rot, self._ws_trans = (
+            WorkingSetRows(
+                blocks_of([(k, s.stop - s.start, k != "lead") for k, s in rows.items()], keep),
+                self.N,
+                ocp.x.shape[0],
+                3,
+            )
+            for rows, ocp in (
+                (self._rot_layout, self.rot_ocp),
+                (self._trans_layout, self.trans_ocp),
+            )
         )
         compile_kernel()  # the warm start's, before the first step (the working sets': above)
         self._use_terminal_sets(*terminal_sets(scenario, model, self.plan, target))
@@ -197,23 +195,33 @@ class GmpcController(OuterController):
         self.reset()
 
     # ---- set-up -----------------------------------------------------------------------
-    def _row_layout(self) -> dict[str, slice]:
+    def _rot_row_layout(self) -> dict[str, slice]:
+        """Rows of the rotational C x + D u <= ug (all hard): the command in U's torque
+        polytope; with the lag model the applied torque in it and the command's lead
+        on the applied torque."""
+        lag = self.with_lag
+        return _consecutive(
+            [
+                ("torque", N_TORQUE_FACETS),
+                ("applied", N_TORQUE_FACETS if lag else 0),
+                ("lead", N_LEAD_ROWS if lag else 0),
+            ],
+            self.rot_ocp.ng,
+        )
+
+    def _trans_row_layout(self) -> dict[str, slice]:
         """Rows of the translational C x + D u <= ug: speed and the command's lead on
         F_a (both soft, in that order: acados softens the leading rows), U's force
         polygon (world frame), the producible force facets (hard)."""
-        sizes = [
-            ("speed", N_SPEED_FACETS),  # soft
-            ("lead", N_LEAD_ROWS if self.with_lag else 0),  # soft
-            ("sides", N_FORCE_SIDES if self.frame == "world" else 0),
-            ("producible", self.n_w),
-        ]
-        out: dict[str, slice] = {}
-        i = 0
-        for name, n in sizes:
-            out[name] = slice(i, i + n)
-            i += n
-        assert i == self.trans_ocp.ng
-        return out
+        return _consecutive(
+            [
+                ("speed", N_SPEED_FACETS),  # soft
+                ("lead", N_LEAD_ROWS if self.with_lag else 0),  # soft
+                ("sides", N_FORCE_SIDES if self.frame == "world" else 0),
+                ("producible", self.n_w),
+            ],
+            self.trans_ocp.ng,
+        )
 
     def _rot_rows(
         self, normals: FloatArray, bounds: FloatArray
@@ -221,16 +229,16 @@ class GmpcController(OuterController):
         """(C, D, ug) of the rotational rows: the command in U's torque polytope; with
         the lag model also the applied torque tau_a (state 12-14) in it and the
         command's lead |tau - tau_a|_inf <= torque_lead_max_nm."""
-        n, nx = N_TORQUE_FACETS, self.rot_ocp.x.shape[0]
+        rows, nx = self._rot_layout, self.rot_ocp.x.shape[0]
         C, D = np.zeros((self.rot_ocp.ng, nx)), np.zeros((self.rot_ocp.ng, 3))
         ug = np.zeros(self.rot_ocp.ng)
-        D[:n], ug[:n] = normals, bounds
+        D[rows["torque"]], ug[rows["torque"]] = normals, bounds
         if self.with_lag:
             eye = np.eye(3)
-            C[n : 2 * n, 12:15], ug[n : 2 * n] = normals, bounds
-            C[2 * n :, 12:15] = np.vstack([eye, -eye])
-            D[2 * n :] = np.vstack([-eye, eye])
-            ug[2 * n :] = self.cfg.torque_lead_max_nm
+            C[rows["applied"], 12:15], ug[rows["applied"]] = normals, bounds
+            C[rows["lead"], 12:15] = np.vstack([eye, -eye])
+            D[rows["lead"]] = np.vstack([-eye, eye])
+            ug[rows["lead"]] = self.cfg.torque_lead_max_nm
         return C, D, ug
 
     def _applied_torque_state(self) -> np.ndarray:
@@ -270,7 +278,7 @@ class GmpcController(OuterController):
         C_r, D_r, ug_r = self._rot_rows(tau_normals, tau_bounds)
         ug_stages = np.tile(ug_r, (N, 1))
         if self.with_lag:  # the applied torque at stage 0 is the state's
-            ug_stages[0, N_TORQUE_FACETS : 2 * N_TORQUE_FACETS] = -H_LOWER
+            ug_stages[0, self._rot_layout["applied"]] = -H_LOWER
         self._ws_rot.set_rows(C_r, D_r, ug_stages)  # sent per step (working sets)
         # soft state bounds (bx_idx): the tilt's cosine, then |w_x|, |w_y| (1e3: open)
         w_tilt = min(self.plan.tilt_rate_radps, 1e3)
@@ -373,7 +381,7 @@ class GmpcController(OuterController):
             return
         self._alignment = d
         N = self.N
-        rows, nx = self._rows, self.trans_ocp.x.shape[0]
+        rows, nx = self._trans_layout, self.trans_ocp.x.shape[0]
         v_normals, v_bounds = ball_polytope(N_SPEED_FACETS, self.plan.speed_mps, d)
         C = np.zeros((self.trans_ocp.ng, nx))
         C[rows["speed"], 3:6] = v_normals
@@ -409,7 +417,7 @@ class GmpcController(OuterController):
         A = self.plan.producible.force_normals
         R = X_rot_plan[: self.N, 0:9].reshape(self.N, 3, 3)
         self._ws_trans.set_row_block(
-            "D", self._rows["producible"], np.matmul(A, R.transpose(0, 2, 1))
+            "D", self._trans_layout["producible"], np.matmul(A, R.transpose(0, 2, 1))
         )
 
     # ---- reconfiguration after a failed sub-UAV (iap.faults; docs/faults.md) ------------
@@ -868,6 +876,17 @@ def _commanded_bounds(bounds: WrenchBounds, thrust_gain_max: float) -> WrenchBou
         force_horizontal_max_n=bounds.force_horizontal_max_n / thrust_gain_max,
         force_vertical_max_n=bounds.force_vertical_max_n / thrust_gain_max,
     )
+
+
+def _consecutive(sizes: Sequence[tuple[str, int]], total: int) -> dict[str, slice]:
+    """Named blocks of rows, one after another in the order given (``total`` rows)."""
+    out: dict[str, slice] = {}
+    i = 0
+    for name, n in sizes:
+        out[name] = slice(i, i + n)
+        i += n
+    assert i == total
+    return out
 
 
 class _StackedReferences:
