@@ -895,13 +895,15 @@ class _StackedReferences:
     gives the same object at every stage and step): a held reference is stacked once."""
 
     def __init__(self) -> None:
-        self._kept: dict[tuple[int, str], tuple[list[Reference], FloatArray]] = {}
+        # (len, field) -> (the references' ids, the references (alive while kept), stack)
+        self._kept: dict[tuple[int, str], tuple[tuple[int, ...], list[Reference], FloatArray]]
+        self._kept = {}
 
     def __call__(self, refs: Sequence[Reference], name: str) -> FloatArray:
-        key = (len(refs), name)
+        key, ids = (len(refs), name), tuple(map(id, refs))
         kept = self._kept.get(key)
-        if kept is not None and all(a is b for a, b in zip(kept[0], refs, strict=True)):
-            return kept[1]
+        if kept is not None and kept[0] == ids:
+            return kept[2]
         out = np.array([getattr(r, name) for r in refs])
-        self._kept[key] = (list(refs), out)
+        self._kept[key] = (ids, list(refs), out)
         return out
