@@ -114,10 +114,10 @@ class WorkingSetRows:
                 fixed_pos.extend(range(pos0, pos0 + b.rows))
                 fixed_rows.extend(range(full0, full0 + b.rows))
             full0, pos0 = full0 + b.rows, pos0 + b.slots
-        self._fixed_pos, self._fixed_rows = np.array(fixed_pos), np.array(fixed_rows)
-        self._slot_pos = np.array(slot_pos).reshape(len(screened), self.k)
+        self._fixed_pos = np.array(fixed_pos, dtype=np.int64)
+        self._fixed_rows = np.array(fixed_rows, dtype=np.int64)
+        self._slot_pos = np.array(slot_pos, dtype=np.int64).reshape(len(screened), self.k)
         self._score = np.full((horizon, self.n_full + 1), -np.inf)  # column n_full: padding
-        self._block_ix = np.arange(len(screened))[None, :, None]  # index grid (N, blocks, k)
         self._pad_shape = (horizon, *self._pad.shape)
         N = horizon
         self._C = np.zeros((N, self.n_full, nx))
@@ -206,9 +206,8 @@ class WorkingSetRows:
             best = np.argpartition(-padded[swap], k - 1, axis=1)[:, :k]
             best.sort(axis=1)
             top[swap] = best
-        chosen = np.empty((N, self.n_rows), dtype=int)
-        chosen[:, self._fixed_pos] = self._fixed_rows
-        chosen[:, self._slot_pos] = self._pad[self._block_ix[0], top]
+        chosen = np.empty((N, self.n_rows), dtype=np.int64)
+        _chosen_into(chosen, self._fixed_pos, self._fixed_rows, self._slot_pos, self._pad, top)
         self._sent_pad = top
         return chosen
 
@@ -290,6 +289,7 @@ def compile_kernels() -> None:
     _residuals_into(r, r, stage, np.zeros((2, 1)), stage, np.zeros((1, 1)))
     _padded_scores_into(np.zeros((1, 1, 1)), ints(1, 1), r, stage, np.zeros((2, 1)), stage, r)
     _swaps_into(np.zeros((1, 1), dtype=bool), np.zeros((1, 1, 2)), ints(1, 1, 1), 0.0)
+    _chosen_into(ints(1, 2), ints(1), ints(1), ints(1, 1), ints(1, 1), ints(1, 1, 1))
     _missing_into(np.zeros((1, 2), dtype=bool), r, ints(1, 1), 0.0)
     every_row = np.broadcast_to(np.arange(1), (1, 1))  # an unscreened channel's choice
     for chosen in (ints(1, 1), every_row):
@@ -339,6 +339,25 @@ def _padded_scores_into(
                 for j in range(U.shape[1]):
                     acc += D[k, i, j] * U[k, j]
                 padded[k, b, m] = acc / max(abs(ug[k, i]), 1e-9)
+
+
+@njit(cache=True)
+def _chosen_into(
+    chosen: IntArray,
+    fixed_pos: IntArray,
+    fixed_rows: IntArray,
+    slot_pos: IntArray,
+    pad: IntArray,
+    top: IntArray,
+) -> None:
+    """chosen (N, n_rows): the unscreened rows at their positions, then screened block
+    b's chosen rows pad[b, top[k, b, j]] at slot_pos[b, j], stage by stage."""
+    for k in range(chosen.shape[0]):
+        for i in range(fixed_pos.shape[0]):
+            chosen[k, fixed_pos[i]] = fixed_rows[i]
+        for b in range(slot_pos.shape[0]):
+            for j in range(slot_pos.shape[1]):
+                chosen[k, slot_pos[b, j]] = pad[b, top[k, b, j]]
 
 
 @njit(cache=True)
