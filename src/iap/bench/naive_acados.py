@@ -19,10 +19,18 @@ What a user new to the geometric structure would write for the same problem as
   State constraints are soft (with a hard speed bound at the fixed initial node the
   QP returned NaN); the penalties are gmpc's slack weights (L1 and L2), per unit of
   these unnormalised quantities;
-- SQP-RTI (Gauss-Newton, HPIPM partial condensing): one iteration per call, to
-  convergence on the first call. The iterate is kept in place between calls (no
-  shift). Parameters are set only when the reference changes; the stock
-  ``AcadosOcpSolver`` setters are used (no ctypes hot path).
+- SQP-RTI (Gauss-Newton, HPIPM partial condensing into N/4 blocks): one iteration per
+  call, to convergence on the first call. The iterate is kept in place between calls.
+  Parameters are set only when the reference changes; the stock ``AcadosOcpSolver``
+  setters are used (no ctypes hot path).
+What a careful acados user would try was measured on the benchmark's problem (N = 20,
+docs/gmpc.md, "The naive formulation, given the care"): the interpolated shift of the
+iterate raised the closed-loop cost (+34 % against +11 %, one QP failure), HPIPM's
+"SPEED" mode failed the cold (converged) solves (status 3) so its closed loop never
+settled, "ROBUST" was slower; partial condensing into 5 blocks was the one change that
+helped. Solved to convergence at every step, this OCP's closed loop ends +12 % above
+the reference, the real-time one +11 %: the gap is the problem's (no lag model), not
+the solver's.
 Gauss-Newton sees no curvature of the round bounds, so single RTI iterates can leave
 them along their tangents (raw commands far outside U); the output is projected
 into U. A failed solve (status not 0/2, or NaN) reuses the previous step's input and
@@ -128,6 +136,7 @@ def _naive_ocp(n_obs: int, N: int, dt: float, name: str, export: Path):
     o.hessian_approx = "GAUSS_NEWTON"
     o.nlp_solver_type = "SQP_RTI"
     o.qp_solver = "PARTIAL_CONDENSING_HPIPM"
+    o.qp_solver_cond_N = max(1, N // 4)  # blocks of 4 stages: the faster tuning (docstring)
     o.print_level = 0
     ocp.code_export_directory = str(export / "c_generated_code")
     return ocp
