@@ -62,6 +62,25 @@ def test_paper_flight_meets_the_issue_goals(flight_summary):
     assert solver["terminal_first_exact_t_s"] < s["settling_time_s"]
 
 
+def test_the_lag_free_model_flies_with_working_sets():
+    """``actuator_lag = false`` (the paper's model): no lead rows, so neither channel's
+    working set has an unscreened block. That once crashed the first step (an empty
+    float index array); the flight now runs, solves every step and stays in U."""
+    sc = with_overrides(
+        load_scenario("paper-flight"),
+        duration_s=2.0,
+        **{"controller.gmpc.actuator_lag": False},
+    )
+    result = Simulation(sc).run()
+    assert result.counters.error is None
+    stats = result.controller_stats
+    assert stats["failures"] == {"status": 0, "nan": 0, "timeout": 0}
+    (rot_sent, rot_full), (trans_sent, trans_full) = (
+        stats["working_set"][k] for k in ("rows_rot", "rows_trans")
+    )
+    assert rot_sent < rot_full and trans_sent < trans_full  # both screened
+
+
 def test_paper_sim_avoids_the_obstacle_and_cancels_its_constant_disturbance(tmp_path):
     sc = load_scenario("paper-sim")
     assert sc.disturbance.gust_rate_per_s > 0 and sc.obstacle
