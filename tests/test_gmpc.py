@@ -81,6 +81,24 @@ def test_the_lag_free_model_flies_with_working_sets():
     assert rot_sent < rot_full and trans_sent < trans_full  # both screened
 
 
+def test_body_frame_u_flies_without_failed_steps():
+    """U in the body frame (``limits.force_frame = "body"``) on a target it can hold
+    (level; paper-flight's 28.6 deg tilt needs 29 N of body-horizontal force against
+    U's 20 N, PAPER-NOTES): every step solves. With working sets it did not (HPIPM at
+    its iteration limit, rows of its own QP violated), so that frame carries every row."""
+    sc = with_overrides(
+        load_scenario("paper-flight"),
+        duration_s=3.0,
+        **{"limits.force_frame": "body", "target.attitude_rotvec_rad": (0.0, 0.0, 0.0)},
+    )
+    result = Simulation(sc).run()
+    stats = result.controller_stats
+    assert stats["failures"] == {"status": 0, "nan": 0, "timeout": 0}
+    assert stats["fallback_terminal_law_steps"] == 0
+    sent, full = stats["working_set"]["rows_trans"]
+    assert sent == full
+
+
 def test_paper_sim_avoids_the_obstacle_and_cancels_its_constant_disturbance(tmp_path):
     sc = load_scenario("paper-sim")
     assert sc.disturbance.gust_rate_per_s > 0 and sc.obstacle
