@@ -65,7 +65,7 @@ def test_paper_flight_meets_the_issue_goals(flight_summary):
 def test_the_lag_free_model_flies_with_working_sets():
     """``actuator_lag = false`` (the paper's model): no lead rows, so neither channel's
     working set has an unscreened block. That once crashed the first step (an empty
-    float index array); the flight now runs, solves every step and stays in U."""
+    float index array); the flight now runs and solves every step."""
     sc = with_overrides(
         load_scenario("paper-flight"),
         duration_s=2.0,

@@ -21,6 +21,8 @@ from iap.sim.loop import Simulation
 
 kernels = {
     "residuals": working_set._residuals_into,
+    "scores": working_set._padded_scores_into,
+    "chosen": working_set._chosen_into,
     "swaps": working_set._swaps_into,
     "missing": working_set._missing_into,
     "gather": working_set._gather_into,

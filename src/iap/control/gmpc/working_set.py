@@ -118,7 +118,6 @@ class WorkingSetRows:
         self._fixed_rows = np.array(fixed_rows, dtype=np.int64)
         self._slot_pos = np.array(slot_pos, dtype=np.int64).reshape(len(screened), self.k)
         self._score = np.full((horizon, self.n_full + 1), -np.inf)  # column n_full: padding
-        self._pad_shape = (horizon, *self._pad.shape)
         N = horizon
         self._C = np.zeros((N, self.n_full, nx))
         self._D = np.zeros((N, self.n_full, nu))
@@ -245,7 +244,7 @@ class WorkingSetRows:
     def load(self, solver: ChannelBackend, X: FloatArray, U: FloatArray) -> None:
         """Choose the working sets at the guess (X, U) and send what changed."""
         if self.screened:  # the screened rows' scaled residuals, in one compiled call
-            padded = np.empty(self._pad_shape)
+            padded = np.empty((self.N, *self._pad.shape))
             X, U = np.ascontiguousarray(X, dtype=float), np.ascontiguousarray(U, dtype=float)
             _padded_scores_into(padded, self._pad, self._ug, self._C, X, self._D, U)
             chosen = self._choose_padded(padded, hysteresis=True)
@@ -304,12 +303,21 @@ def _residuals_into(
     (C then D)."""
     for k in range(r.shape[0]):
         for i in range(r.shape[1]):
-            acc = -ug[k, i]
-            for j in range(X.shape[1]):
-                acc += C[k, i, j] * X[k, j]
-            for j in range(U.shape[1]):
-                acc += D[k, i, j] * U[k, j]
-            r[k, i] = acc
+            r[k, i] = _row_residual(ug, C, X, D, U, k, i)
+
+
+@njit(cache=True)
+def _row_residual(
+    ug: FloatArray, C: FloatArray, X: FloatArray, D: FloatArray, U: FloatArray, k: int, i: int
+) -> float:
+    """C_k x_k + D_k u_k - ug_k of full row i at stage k, summed column by column (C
+    then D): the one formula of the residuals and of the scores."""
+    acc = -ug[k, i]
+    for j in range(X.shape[1]):
+        acc += C[k, i, j] * X[k, j]
+    for j in range(U.shape[1]):
+        acc += D[k, i, j] * U[k, j]
+    return acc
 
 
 @njit(cache=True)
@@ -322,9 +330,9 @@ def _padded_scores_into(
     D: FloatArray,
     U: FloatArray,
 ) -> None:
-    """padded (N, blocks, longest) = the scaled residual (C_k x_k + D_k u_k - ug_k) /
-    max(|ug_k|, 1e-9) of full row pad[b, m] (the arithmetic of :func:`_residuals_into`
-    and ``WorkingSetRows._scaled``), -inf where pad is padding (index n_full)."""
+    """padded (N, blocks, longest) = the scaled residual :func:`_row_residual` /
+    max(|ug_k|, 1e-9) of full row pad[b, m] (the arithmetic of ``WorkingSetRows._scaled``),
+    -inf where pad is padding (index n_full)."""
     n_full = ug.shape[1]
     for k in range(padded.shape[0]):
         for b in range(padded.shape[1]):
@@ -333,12 +341,7 @@ def _padded_scores_into(
                 if i == n_full:
                     padded[k, b, m] = -np.inf
                     continue
-                acc = -ug[k, i]
-                for j in range(X.shape[1]):
-                    acc += C[k, i, j] * X[k, j]
-                for j in range(U.shape[1]):
-                    acc += D[k, i, j] * U[k, j]
-                padded[k, b, m] = acc / max(abs(ug[k, i]), 1e-9)
+                padded[k, b, m] = _row_residual(ug, C, X, D, U, k, i) / max(abs(ug[k, i]), 1e-9)
 
 
 @njit(cache=True)
