@@ -317,7 +317,7 @@ def _row_residual(
         acc += C[k, i, j] * X[k, j]
     for j in range(U.shape[1]):
         acc += D[k, i, j] * U[k, j]
-    return acc
+    return float(acc)
 
 
 @njit(cache=True)
