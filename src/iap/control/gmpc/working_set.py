@@ -299,25 +299,32 @@ def compile_kernels() -> None:
 def _residuals_into(
     r: FloatArray, ug: FloatArray, C: FloatArray, X: FloatArray, D: FloatArray, U: FloatArray
 ) -> None:
-    """r (N, n_full) = C_k x_k + D_k u_k - ug_k, the products summed column by column
-    (C then D)."""
+    """r (N, n_full) = C_k x_k + D_k u_k - ug_k, stage by stage
+    (:func:`_stage_residuals`)."""
     for k in range(r.shape[0]):
-        for i in range(r.shape[1]):
-            r[k, i] = _row_residual(ug, C, X, D, U, k, i)
+        _stage_residuals(r[k], ug[k], C[k], X[k], D[k], U[k])
 
 
 @njit(cache=True)
-def _row_residual(
-    ug: FloatArray, C: FloatArray, X: FloatArray, D: FloatArray, U: FloatArray, k: int, i: int
-) -> float:
-    """C_k x_k + D_k u_k - ug_k of full row i at stage k, summed column by column (C
-    then D): the one formula of the residuals and of the scores."""
-    acc = -ug[k, i]
-    for j in range(X.shape[1]):
-        acc += C[k, i, j] * X[k, j]
-    for j in range(U.shape[1]):
-        acc += D[k, i, j] * U[k, j]
-    return float(acc)
+def _stage_residuals(
+    out: FloatArray, ug: FloatArray, C: FloatArray, x: FloatArray, D: FloatArray, u: FloatArray
+) -> None:
+    """out (n_full,) = C x + D u - ug of one stage: the one formula of the residuals and
+    of the scores. Each row is summed column by column (C, then D) from -ug; the loop
+    runs over the rows innermost, so the rows' sums are independent chains the CPU
+    overlaps (one row at a time waits on each addition's latency: about 3x slower at
+    90 rows of 18 columns). The arithmetic of every row is the same either way."""
+    n = out.shape[0]
+    for i in range(n):
+        out[i] = -ug[i]
+    for j in range(x.shape[0]):
+        xj = x[j]
+        for i in range(n):
+            out[i] += C[i, j] * xj
+    for j in range(u.shape[0]):
+        uj = u[j]
+        for i in range(n):
+            out[i] += D[i, j] * uj
 
 
 @njit(cache=True)
@@ -330,18 +337,20 @@ def _padded_scores_into(
     D: FloatArray,
     U: FloatArray,
 ) -> None:
-    """padded (N, blocks, longest) = the scaled residual :func:`_row_residual` /
+    """padded (N, blocks, longest) = the scaled residual (:func:`_stage_residuals`) /
     max(|ug_k|, 1e-9) of full row pad[b, m] (the arithmetic of ``WorkingSetRows._scaled``),
     -inf where pad is padding (index n_full)."""
     n_full = ug.shape[1]
+    r = np.empty(n_full)
     for k in range(padded.shape[0]):
+        _stage_residuals(r, ug[k], C[k], X[k], D[k], U[k])
         for b in range(padded.shape[1]):
             for m in range(padded.shape[2]):
                 i = pad[b, m]
                 if i == n_full:
                     padded[k, b, m] = -np.inf
-                    continue
-                padded[k, b, m] = _row_residual(ug, C, X, D, U, k, i) / max(abs(ug[k, i]), 1e-9)
+                else:
+                    padded[k, b, m] = r[i] / max(abs(ug[k, i]), 1e-9)
 
 
 @njit(cache=True)
