@@ -81,21 +81,25 @@ def test_the_lag_free_model_flies_with_working_sets():
     assert rot_sent < rot_full and trans_sent < trans_full  # both screened
 
 
-def test_body_frame_u_flies_without_failed_steps():
+def test_body_frame_u_falls_back_where_its_qps_stop_at_the_limit_and_holds_u(tmp_path):
     """U in the body frame (``limits.force_frame = "body"``) on a target it can hold
     (level; paper-flight's 28.6 deg tilt needs 29 N of body-horizontal force against
-    U's 20 N, PAPER-NOTES): every step solves. With working sets it did not (HPIPM at
-    its iteration limit, rows of its own QP violated), so that frame carries every row."""
+    U's 20 N, PAPER-NOTES). Its translational QPs stop at HPIPM's iteration limit on
+    most steps, in both modes (docs/gmpc.md, Known limits), so those steps fall back;
+    the platform still converges, and the applied wrench, the joints and the speed stay
+    inside their limits. The frame carries every row (no working sets)."""
     sc = with_overrides(
         load_scenario("paper-flight"),
-        duration_s=3.0,
+        duration_s=8.0,
         **{"limits.force_frame": "body", "target.attitude_rotvec_rad": (0.0, 0.0, 0.0)},
     )
-    result = Simulation(sc).run()
-    stats = result.controller_stats
-    assert stats["failures"] == {"status": 0, "nan": 0, "timeout": 0}
-    assert stats["fallback_terminal_law_steps"] == 0
-    sent, full = stats["working_set"]["rows_trans"]
+    s = run_to_dir(sc, tmp_path, plots=False)
+    _assert_limits_hold_at_the_plant(s, sc)
+    solver = s["solver"]
+    failed = solver["failures"]["status"]
+    assert solver["qp_failovers"] > 0 and failed > 0  # QPs at the limit, not applied
+    assert failed == solver["fallback_shifted_steps"] + solver["fallback_terminal_law_steps"]
+    sent, full = solver["working_set"]["rows_trans"]
     assert sent == full
 
 
@@ -440,6 +444,23 @@ def test_failover_replays_the_step_into_the_robust_twin(monkeypatch):
     assert pair.get_u0() == 0.5 and pair.fast.iterate is not None  # fast continues
     pair.safe.status = SolveStatus.NAN
     assert pair.solve() is SolveStatus.NAN and pair.failovers == 2
+
+
+def test_a_qp_at_its_iteration_limit_is_not_taken_for_a_solution():
+    """acados' SQP-RTI returns success when HPIPM stops at its iteration limit, though
+    the iterate is then not the QP's solution (rows it carries may be violated). The
+    solver reads the QP's own status: such a solve is QP_MAX_ITER, not usable, and the
+    robust twin takes the step. Here the fast solver's tolerances cannot be met, so
+    each of its translational QPs runs to the limit."""
+    sim = Simulation(with_overrides(load_scenario("paper-flight"), duration_s=0.2))
+    fast = sim.controller.trans.fast
+    for field in ("qp_tol_stat", "qp_tol_eq", "qp_tol_ineq", "qp_tol_comp"):
+        fast._solver.options_set(field, 1e-300)
+    stats = sim.run().controller_stats
+    assert fast.solve() is SolveStatus.QP_MAX_ITER and fast.last_qp() == (2, 50)
+    assert not SolveStatus.QP_MAX_ITER.usable
+    assert stats["qp_failovers"] >= 10  # every step's (the first step's SQP iterations too)
+    assert stats["failures"] == {"status": 0, "nan": 0, "timeout": 0}  # the twin solved
 
 
 def test_whole_horizon_transfers_fly_as_the_per_stage_calls(monkeypatch):

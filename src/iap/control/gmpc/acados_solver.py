@@ -60,6 +60,11 @@ _STATUS = {
 _METHOD = "acados SQP-RTI (Gauss-Newton), HPIPM"
 
 
+#: acados' code for a QP solver stopped at its iteration limit (ACADOS_MAXITER), as the
+#: SQP-RTI statistics hold it per iteration; acados' SQP-RTI still returns success then
+QP_AT_ITERATION_LIMIT = 2
+
+
 def acados_status(code: int) -> SolveStatus:
     """The status of acados' solve return value ``code`` (ERROR for any other, e.g.
     ACADOS_READY, 5, which a solve never returns)."""
@@ -241,6 +246,13 @@ class AcadosChannelSolver:
         self._solve = getattr(lib, f"{self.name}_acados_solve")
         self._solve.argtypes = [c_void_p]
         self._solve.restype = c_int
+        # the solver's statistics (the QP's status and iterations per SQP iteration)
+        self._nlp_get = lib.ocp_nlp_get
+        self._nlp_get.argtypes = [c_void_p, c_void_p, c_char_p, c_void_p]
+        self._nlp_solver = s.nlp_solver
+        self._count = np.zeros(1, dtype=np.int64)
+        stat_m, stat_n = self._get_count(b"stat_m"), self._get_count(b"stat_n")
+        self._stat_m, self._stat = stat_m, np.zeros((stat_n + 1) * stat_m)
         # whole-horizon transfers in one C call each (stage_io.c), given these functions
         self._io = stage_io.library(cache_root())
         self._params_at = stage_io.address(self._params)
@@ -319,7 +331,31 @@ class AcadosChannelSolver:
         self._solver.reset()
 
     def solve(self) -> SolveStatus:
-        return acados_status(self.solve_code())
+        """acados' status, except that a QP stopped at its iteration limit is
+        QP_MAX_ITER: acados' SQP-RTI reports success then, but the iterate is not the
+        QP's solution (rows the QP carries may be violated)."""
+        status = acados_status(self.solve_code())
+        if status is SolveStatus.OK and self.last_qp()[0] == QP_AT_ITERATION_LIMIT:
+            return SolveStatus.QP_MAX_ITER
+        return status
+
+    def last_qp(self) -> tuple[int, int]:
+        """The last SQP iteration's QP: (acados' status code of the QP solver, its
+        iterations); (0, 0) when the solve stopped before a QP."""
+        iters = self._get_count(b"sqp_iter")
+        if iters < 1:
+            return 0, 0
+        self._nlp_get(self._config, self._nlp_solver, b"statistics", self._ptr(self._stat))
+        # column-major, one row per SQP iteration (0..iters): iteration, then one
+        # column per statistic (SQP-RTI: the QP's status, its iterations)
+        rows = min(self._stat_m, iters + 1)
+        last = rows - 1
+        return int(self._stat[last + rows]), int(self._stat[last + 2 * rows])
+
+    def _get_count(self, field: bytes) -> int:
+        """An integer statistic of the solver ("sqp_iter", "stat_m", "stat_n")."""
+        self._nlp_get(self._config, self._nlp_solver, field, self._count.ctypes.data)
+        return int(self._count[0])
 
     def solve_code(self) -> int:
         """One solve; acados' return value (what :meth:`solve` maps to a status)."""

@@ -47,6 +47,9 @@ class SolveStatus(enum.Enum):
     NAN = "nan"  # acados ACADOS_NAN_DETECTED (1); IPOPT Invalid_Number_Detected
     MIN_STEP = "min_step"  # acados ACADOS_MINSTEP (3); IPOPT Search_Direction_Becomes_Too_Small
     QP_FAILURE = "qp_failure"  # acados ACADOS_QP_FAILURE (4): the QP solver (HPIPM) failed
+    # the QP solver (HPIPM) stopped at its iteration limit: acados' SQP-RTI returns
+    # ACADOS_SUCCESS then, but the iterate is not the QP's solution
+    QP_MAX_ITER = "qp_max_iter"
     INFEASIBLE = "infeasible"  # IPOPT Infeasible_Problem_Detected
     UNBOUNDED = "unbounded"  # acados ACADOS_UNBOUNDED (6, newer acados); IPOPT Diverging_Iterates
     TIMEOUT = "timeout"  # acados ACADOS_TIMEOUT (7, newer acados); IPOPT Maximum_*Time_Exceeded

@@ -154,9 +154,9 @@ class GmpcController(OuterController):
         self._rot_layout, self._trans_layout = self._rot_row_layout(), self._trans_row_layout()
         # the working sets of facets (iap.control.gmpc.working_set); IPOPT carries all,
         # and so does U in the body frame: there, with working sets, HPIPM stops at its
-        # iteration limit with rows of its own QP violated (a level paper-flight: 259 of
-        # 600 steps failed, none with every row; docs/gmpc.md, Known limits). Every
-        # block but the lead rows is a polytope's facets, screened.
+        # iteration limit with rows of its own QP violated by up to 74 N (with every row
+        # it stops there too, on most steps; docs/gmpc.md, Known limits). Every block but
+        # the lead rows is a polytope's facets, screened.
         screen = backend == "acados" and self.frame == "world"
         keep = cfg.facet_working_set if screen else 0
         self._ws_rot, self._ws_trans = (
