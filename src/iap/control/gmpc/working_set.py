@@ -379,19 +379,19 @@ def _swaps_into(swap: BoolArray, padded: FloatArray, top: IntArray, hysteresis: 
     (``padded``: (N, blocks, longest) scores, -inf where padding)."""
     n_stages, n_blocks, longest = padded.shape
     k = top.shape[2]
+    inside = np.zeros(longest, dtype=np.bool_)  # the block's rows in its working set
     for s in range(n_stages):
         for b in range(n_blocks):
             worst_in = np.inf
             for j in range(k):
                 worst_in = min(worst_in, padded[s, b, top[s, b, j]])
+                inside[top[s, b, j]] = True
             best_out = -np.inf
             for m in range(longest):
-                inside = False
-                for j in range(k):
-                    if top[s, b, j] == m:
-                        inside = True
-                if not inside:
+                if not inside[m]:
                     best_out = max(best_out, padded[s, b, m])
+            for j in range(k):
+                inside[top[s, b, j]] = False
             swap[s, b] = best_out > worst_in + hysteresis
 
 
