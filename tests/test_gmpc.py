@@ -81,26 +81,50 @@ def test_the_lag_free_model_flies_with_working_sets():
     assert rot_sent < rot_full and trans_sent < trans_full  # both screened
 
 
-def test_body_frame_u_falls_back_where_its_qps_stop_at_the_limit_and_holds_u(tmp_path):
+def test_body_frame_u_flies_on_a_certified_terminal_set(tmp_path):
     """U in the body frame (``limits.force_frame = "body"``) on a target it can hold
     (level; paper-flight's 28.6 deg tilt needs 29 N of body-horizontal force against
-    U's 20 N, PAPER-NOTES). Its translational QPs stop at HPIPM's iteration limit on
-    most steps, in both modes (docs/gmpc.md, Known limits), so those steps fall back;
-    the platform still converges, and the applied wrench, the joints and the speed stay
-    inside their limits. The frame carries every row (no working sets)."""
+    U's 20 N, PAPER-NOTES). Its translational terminal set is read at the tilt Omega_r
+    allows around the reference, not at tilt_max, so it exists and is certified, and
+    every QP solves: none at HPIPM's iteration limit, no step failed. Before, the set
+    was empty, its row sqrt(V_t / 1e-9) <= 1, and HPIPM stopped at its limit on every
+    translational QP (docs/gmpc.md, Known limits). The frame carries every row."""
     sc = with_overrides(
         load_scenario("paper-flight"),
-        duration_s=8.0,
+        duration_s=12.0,
         **{"limits.force_frame": "body", "target.attitude_rotvec_rad": (0.0, 0.0, 0.0)},
     )
     s = run_to_dir(sc, tmp_path, plots=False)
     _assert_limits_hold_at_the_plant(s, sc)
     solver = s["solver"]
-    failed = solver["failures"]["status"]
-    assert solver["qp_failovers"] > 0 and failed > 0  # QPs at the limit, not applied
-    assert failed == solver["fallback_shifted_steps"] + solver["fallback_terminal_law_steps"]
+    assert "translational: eps = 0.05" in solver["terminal_sets"][1]
+    assert "NOT certified" not in " ".join(solver["terminal_sets"])
+    assert solver["failures"] == {"status": 0, "nan": 0, "timeout": 0}
+    assert solver["qp_failovers"] == 0
+    assert solver["fallback_shifted_steps"] == solver["fallback_terminal_law_steps"] == 0
     sent, full = solver["working_set"]["rows_trans"]
     assert sent == full
+
+
+def test_a_channel_without_a_terminal_set_keeps_a_row_that_never_binds():
+    """Level 0 (no set): eps 1 and an open bound, not a vanishing eps whose row's
+    gradient HPIPM cannot converge with; a set's row is sqrt(V / eps) <= 1. The
+    body-frame terminal tilt is Omega_r's around the references, at most tilt_max."""
+    from iap.control.gmpc.controller import NO_SET_BOUND, NO_SET_LEVEL, _terminal_row
+    from iap.control.gmpc.plan import terminal_tilt_rad
+    from iap.control.gmpc.terminal import TerminalSet
+    from iap.reference import Reference
+
+    def terminal(level: float) -> TerminalSet:
+        return TerminalSet("t", level, 1.0, "x", 0.0, -1.0, -1.0, 0)
+
+    assert _terminal_row(terminal(0.0)) == (NO_SET_LEVEL, NO_SET_BOUND) == (1.0, 1e3)
+    assert _terminal_row(terminal(0.05)) == (0.05, 1.0)
+    tilted = Reference(np.zeros(3), exp_so3(np.array([0.2, 0.0, 0.0])))
+    level = 1.0 - math.cos(0.1)  # Omega_r: tr(I - R_e) <= 2 eps_r, 0.1 rad
+    assert terminal_tilt_rad(terminal(level), [tilted], 1.0) == pytest.approx(0.3)
+    assert terminal_tilt_rad(terminal(level), [tilted], 0.25) == 0.25  # capped
+    assert terminal_tilt_rad(terminal(0.0), [tilted], 0.6) == 0.6  # no Omega_r
 
 
 def test_paper_sim_avoids_the_obstacle_and_cancels_its_constant_disturbance(tmp_path):

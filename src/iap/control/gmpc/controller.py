@@ -72,6 +72,11 @@ if TYPE_CHECKING:
     from iap.scenario.schema import Scenario
 
 SLACK_TOL = 1e-6  # a terminal slack below this counts as "held exactly"
+#: A channel without a terminal set (level 0) keeps its terminal row sqrt(V / eps) <= b
+#: with eps = 1 and b open (-H_LOWER), so that the row never binds. With a vanishing eps
+#: instead, the row's gradient grows as 1/sqrt(eps) and HPIPM stopped at its iteration
+#: limit on every QP (U in the body frame, docs/gmpc.md, Known limits).
+NO_SET_LEVEL, NO_SET_BOUND = 1.0, -H_LOWER
 FALLBACK_NONE, FALLBACK_SHIFTED, FALLBACK_TERMINAL_LAW = 0, 1, 2
 ALIGN_TOLERANCE_DEG = 3.0  # re-align the polytopes when the travel direction turns more
 
@@ -154,9 +159,8 @@ class GmpcController(OuterController):
         self._rot_layout, self._trans_layout = self._rot_row_layout(), self._trans_row_layout()
         # the working sets of facets (iap.control.gmpc.working_set); IPOPT carries all,
         # and so does U in the body frame: there, with working sets, HPIPM stops at its
-        # iteration limit with rows of its own QP violated by up to 74 N (with every row
-        # it stops there too, on most steps; docs/gmpc.md, Known limits). Every block but
-        # the lead rows is a polytope's facets, screened.
+        # iteration limit with rows of its own QP violated by up to 74 N (docs/gmpc.md,
+        # Known limits). Every block but the lead rows is a polytope's facets, screened.
         screen = backend == "acados" and self.frame == "world"
         keep = cfg.facet_working_set if screen else 0
         self._ws_rot, self._ws_trans = (
@@ -255,8 +259,9 @@ class GmpcController(OuterController):
 
     def _use_terminal_sets(self, terminal_r: TerminalSet, terminal_t: TerminalSet) -> None:
         self.terminal_r, self.terminal_t = terminal_r, terminal_t
-        self.eps_t = max(terminal_t.level, 1e-9)
-        self.eps_r = max(terminal_r.level, 1e-9)
+        self._has_sets = terminal_r.level > 0.0 and terminal_t.level > 0.0
+        self.eps_r, self._bound_r = _terminal_row(terminal_r)
+        self.eps_t, self._bound_t = _terminal_row(terminal_t)
 
     def _configure(self) -> None:
         """Weights, bounds, polytopes and slack penalties (fixed during a run)."""
@@ -297,6 +302,7 @@ class GmpcController(OuterController):
                 for f in ("zl", "zu", "Zl", "Zu"):
                     r.set_cost(i, f, ws * dt * np.ones(len(lbx)))
         r.set_cost(N, "W", W_r_e)
+        r.set_constraint(N, "uh", np.array([self._bound_r]))
         r.set_constraint(N, "lbx", lbx)
         r.set_constraint(N, "ubx", ubx)
         for f in ("zl", "zu", "Zl", "Zu"):
@@ -331,7 +337,7 @@ class GmpcController(OuterController):
             for f in ("zl", "zu", "Zl", "Zu"):
                 t.set_cost(i, f, ws * dt * np.ones(self._n_soft_trans + n_obs))
         t.set_cost(N, "W", W_t_e)
-        t.set_constraint(N, "uh", np.concatenate([[1.0], np.zeros(n_obs)]))
+        t.set_constraint(N, "uh", np.concatenate([[self._bound_t], np.zeros(n_obs)]))
         for f in ("zl", "zu", "Zl", "Zu"):
             t.set_cost(
                 N, f, np.concatenate([ws * np.ones(N_SPEED_FACETS), [wt], ws * np.ones(n_obs)])
@@ -776,7 +782,7 @@ class GmpcController(OuterController):
             float(self.rot.terminal_slack()[len(self.rot_ocp.bx_idx)]),
             float(self.trans.terminal_slack()[self.trans_ocp.ng_e]),
         )
-        exact = fallback == FALLBACK_NONE and slack <= SLACK_TOL
+        exact = fallback == FALLBACK_NONE and self._has_sets and slack <= SLACK_TOL
         if exact:
             self._terminal_exact_steps += 1
             if self._first_exact_t is None:
@@ -850,6 +856,14 @@ class GmpcController(OuterController):
                 **_split_parts(self.estimator),
             },
         }
+
+
+def _terminal_row(terminal: TerminalSet) -> tuple[float, float]:
+    """(eps, upper bound) of a channel's terminal row sqrt(V / eps) <= bound: the set's
+    level and 1, or, without a set, one that never binds (NO_SET_LEVEL, NO_SET_BOUND)."""
+    if terminal.level > 0.0:
+        return terminal.level, 1.0
+    return NO_SET_LEVEL, NO_SET_BOUND
 
 
 def _estimate_columns(est: WrenchEstimator) -> dict[str, float]:

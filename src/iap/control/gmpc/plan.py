@@ -266,7 +266,7 @@ def terminal_sets(
         scale * fh_in,
         scale * plan.force_z_n,
         lim.force_frame,
-        math.radians(lim.tilt_max_deg),
+        terminal_tilt_rad(rot, refs, math.radians(lim.tilt_max_deg)),
         v_in,
         ref_speed_max_mps=max(float(np.linalg.norm(r.v_mps)) for r in refs),
         ref_accel_h_max=float(np.max(np.hypot(acc[:, 0], acc[:, 1]))),
@@ -274,6 +274,18 @@ def terminal_sets(
         obstacle_distances_m=obstacle_d,
     )
     return rot, trans
+
+
+def terminal_tilt_rad(rot: TerminalSet, refs: Sequence[Reference], tilt_max_rad: float) -> float:
+    """The largest tilt on Omega_r around the references (rad): the references' largest
+    tilt plus acos(1 - eps_r) (on Omega_r tr(I - R_e) <= 2 eps_r), at most tilt_max.
+    The translational set holds while the attitude does (both terminal laws together),
+    so U in the body frame is read at this tilt, not at tilt_max. Without a rotational
+    set (level 0) only tilt_max bounds the attitude."""
+    if rot.level <= 0.0:
+        return tilt_max_rad
+    margin = math.acos(max(-1.0, 1.0 - rot.level))
+    return min(max(tilt_rad(r.R) for r in refs) + margin, tilt_max_rad)
 
 
 def reference_samples(target: ReferenceSource, duration_s: float, n: int = 400) -> list[Reference]:

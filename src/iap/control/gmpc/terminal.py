@@ -107,6 +107,8 @@ def translational_terminal_set(
     s_force = m * math.sqrt(k3**4 / h21 + (k3 + k4) ** 2 / h22)
     s_speed = math.sqrt(k3**2 / h21 + 1.0 / h22)
     s_pos = math.sqrt(1.0 / h21)
+    # tilt_max_rad: the largest tilt the attitude may have while the set holds (the
+    # caller's: Omega_r's around the references, plan.terminal_tilt_rad)
     if force_frame == "body":  # hover itself is off-centre in a tilted body frame
         margin_h = force_h_max_n - m * g * math.sin(tilt_max_rad) - m * ref_accel_h_max
         margin_z = force_z_max_n - m * g * (1 - math.cos(tilt_max_rad)) - m * ref_accel_z_max
