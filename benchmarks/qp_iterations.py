@@ -46,9 +46,9 @@ class _Watched:
     def solve(self) -> Any:
         status = self._inner.solve()
         qp_status, iters = self._inner.last_qp()
-        stats = self._inner._solver  # acados' own timers (s)
-        qp_us = float(np.sum(stats.get_stats("time_qp_solver_call"))) * 1e6
-        lin_us = float(np.sum(stats.get_stats("time_lin"))) * 1e6
+        acados = self._inner._solver  # its own timers (s)
+        qp_us = float(np.sum(acados.get_stats("time_qp_solver_call"))) * 1e6
+        lin_us = float(np.sum(acados.get_stats("time_lin"))) * 1e6
         self._log.rows.append(
             (self._log.step, self._inner.ch.name, self._mode, qp_status, iters, qp_us, lin_us)
         )

@@ -90,7 +90,7 @@ def translational_terminal_set(
     force_h_max_n: float,
     force_z_max_n: float,
     force_frame: str,
-    tilt_max_rad: float,
+    tilt_bound_rad: float,
     speed_max_mps: float,
     ref_speed_max_mps: float = 0.0,
     ref_accel_h_max: float = 0.0,
@@ -99,19 +99,20 @@ def translational_terminal_set(
 ) -> TerminalSet:
     """Omega_t of Proposition 2, computed in closed form (see the module docstring).
 
-    ``obstacle_distances_m``: for each obstacle, the smallest distance from the
-    reference path to its keep-out sphere (centre distance minus radius and margin).
+    ``tilt_bound_rad``: the largest tilt the attitude has while the set holds (U in the
+    body frame is read there; the caller's is Omega_r's around the references,
+    :func:`iap.control.gmpc.plan.terminal_tilt_rad`). ``obstacle_distances_m``: for
+    each obstacle, the smallest distance from the reference path to its keep-out sphere
+    (centre distance minus radius and margin).
     """
     h21, h22 = weights.h21, weights.h22
     # max over {1/2 (h21 |p|^2 + h22 |v_e|^2) <= eps} of |a p + b v_e| = sqrt(2 eps) s
     s_force = m * math.sqrt(k3**4 / h21 + (k3 + k4) ** 2 / h22)
     s_speed = math.sqrt(k3**2 / h21 + 1.0 / h22)
     s_pos = math.sqrt(1.0 / h21)
-    # tilt_max_rad: the largest tilt the attitude may have while the set holds (the
-    # caller's: Omega_r's around the references, plan.terminal_tilt_rad)
     if force_frame == "body":  # hover itself is off-centre in a tilted body frame
-        margin_h = force_h_max_n - m * g * math.sin(tilt_max_rad) - m * ref_accel_h_max
-        margin_z = force_z_max_n - m * g * (1 - math.cos(tilt_max_rad)) - m * ref_accel_z_max
+        margin_h = force_h_max_n - m * g * math.sin(tilt_bound_rad) - m * ref_accel_h_max
+        margin_z = force_z_max_n - m * g * (1 - math.cos(tilt_bound_rad)) - m * ref_accel_z_max
         margin_h = min(margin_h, margin_z)  # body axes mix the two under tilt
         margin_z = margin_h
     else:
