@@ -88,7 +88,8 @@ def test_body_frame_u_flies_on_a_certified_terminal_set(tmp_path):
     allows around the reference, not at tilt_max, so it exists and is certified, and
     every QP solves: none at HPIPM's iteration limit, no step failed. Before, the set
     was empty, its row sqrt(V_t / 1e-9) <= 1, and HPIPM stopped at its limit on every
-    translational QP (docs/gmpc.md, Known limits). The frame carries every row."""
+    translational QP (docs/gmpc.md, Known limits). It has working sets, as the world
+    frame (the same cause had made them fail there)."""
     sc = with_overrides(
         load_scenario("paper-flight"),
         duration_s=12.0,
@@ -103,7 +104,7 @@ def test_body_frame_u_flies_on_a_certified_terminal_set(tmp_path):
     assert solver["qp_failovers"] == 0
     assert solver["fallback_shifted_steps"] == solver["fallback_terminal_law_steps"] == 0
     sent, full = solver["working_set"]["rows_trans"]
-    assert sent == full
+    assert sent < full
 
 
 def test_a_channel_without_a_terminal_set_keeps_a_row_that_never_binds():

@@ -157,11 +157,9 @@ class GmpcController(OuterController):
         # hover, so there the thrust-to-mass error stays in the force)
         self._plan_mass = self.frame == "world" and self.estimator.split is not None
         self._rot_layout, self._trans_layout = self._rot_row_layout(), self._trans_row_layout()
-        # the working sets of facets (iap.control.gmpc.working_set); IPOPT carries all,
-        # and so does U in the body frame: there, with working sets, HPIPM stops at its
-        # iteration limit with rows of its own QP violated by up to 74 N (docs/gmpc.md,
-        # Known limits). Every block but the lead rows is a polytope's facets, screened.
-        screen = backend == "acados" and self.frame == "world"
+        # the working sets of facets (iap.control.gmpc.working_set); IPOPT carries all.
+        # Every block but the lead rows is a polytope's facets, screened.
+        screen = backend == "acados"
         keep = cfg.facet_working_set if screen else 0
         self._ws_rot, self._ws_trans = (
             WorkingSetRows(
