@@ -19,7 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from iap.control.gmpc.acados_solver import QP_AT_ITERATION_LIMIT, AcadosChannelSolver
+from iap.control.gmpc.acados_solver import AcadosChannelSolver, acados_status
+from iap.control.gmpc.backend import SolveStatus
 from iap.control.gmpc.controller import GmpcController
 from iap.scenario.loader import load_scenario, with_overrides
 from iap.sim.loop import Simulation
@@ -81,7 +82,7 @@ def measure(name: str, duration_s: float) -> dict[str, Any]:
             "iterations_median": float(np.median(it)),
             "iterations_p90": float(np.percentile(it, 90)),
             "iterations_max": int(it.max()),
-            "at_iteration_limit": sum(r[3] == QP_AT_ITERATION_LIMIT for r in sel),
+            "at_iteration_limit": sum(acados_status(r[3]) is SolveStatus.MAX_ITER for r in sel),
             "qp_us_median": float(np.median(qp)),
             "us_per_iteration_median": float(np.median(qp / np.maximum(it, 1))),
             "lin_us_median": float(np.median([r[6] for r in sel])),

@@ -60,11 +60,6 @@ _STATUS = {
 _METHOD = "acados SQP-RTI (Gauss-Newton), HPIPM"
 
 
-#: acados' code for a QP solver stopped at its iteration limit (ACADOS_MAXITER), as the
-#: SQP-RTI statistics hold it per iteration; acados' SQP-RTI still returns success then
-QP_AT_ITERATION_LIMIT = 2
-
-
 def acados_status(code: int) -> SolveStatus:
     """The status of acados' solve return value ``code`` (ERROR for any other, e.g.
     ACADOS_READY, 5, which a solve never returns)."""
@@ -335,12 +330,13 @@ class AcadosChannelSolver:
         QP_MAX_ITER: acados' SQP-RTI reports success then, but the iterate is not the
         QP's solution (rows the QP carries may be violated)."""
         status = acados_status(self.solve_code())
-        if status is SolveStatus.OK and self.last_qp()[0] == QP_AT_ITERATION_LIMIT:
+        if status is SolveStatus.OK and acados_status(self.last_qp()[0]) is SolveStatus.MAX_ITER:
             return SolveStatus.QP_MAX_ITER
         return status
 
     def last_qp(self) -> tuple[int, int]:
-        """The last SQP iteration's QP: (acados' status code of the QP solver, its
+        """The last SQP iteration's QP: (its status, in acados' codes (:func:`acados_status`
+        reads them; ACADOS_MAXITER: the QP solver stopped at its iteration limit), its
         iterations); (0, 0) when the solve stopped before a QP."""
         iters = self._get_count(b"sqp_iter")
         if iters < 1:
