@@ -438,6 +438,9 @@ class _FakeChannel(StageLoops):
     def terminal_slack(self):
         return np.zeros(1)
 
+    def terminal_multipliers(self):
+        return np.zeros(1)
+
     def reset_memory(self):
         self.iterate = None
 

@@ -79,7 +79,9 @@ class DoMpcController(OuterController):
         self.term_r, self.term_t = terminal_sets(scenario, model, self.plan, target)
         self.cos_tilt = math.cos(math.radians(lim.tilt_max_deg))
         self._rot = rotational_ocp(disturbance=False, lag=False)
-        self._trans = translational_ocp(len(self.plan.obstacles), "world", lag=False)
+        self._trans = translational_ocp(
+            len(self.plan.obstacles), "world", lag=False, terminal_curvature=False
+        )
         gains, w = scenario.controller.geometric, cfg.weights
         self._fixed_rot = dict(
             M=model.inertia_total_kgm2,

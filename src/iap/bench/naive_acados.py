@@ -79,7 +79,7 @@ def _naive_ocp(n_obs: int, N: int, dt: float, name: str, export: Path):
     """The AcadosOcp; every number but N and dt is set at run time."""
     at = acados_template()
     rot = rotational_ocp(disturbance=False, lag=False)
-    trans = translational_ocp(n_obs, "world", lag=False)
+    trans = translational_ocp(n_obs, "world", lag=False, terminal_curvature=False)
     nr = rot.p.shape[0]
     x, u = ca.SX.sym("x", 18), ca.SX.sym("u", 6)
     p = ca.SX.sym("p", nr + trans.p.shape[0])
@@ -168,7 +168,9 @@ class NaiveAcadosMpc(OuterController):
         plan = PlanLimits.from_scenario(scenario, model)
         term_r, term_t = terminal_sets(scenario, model, plan, target)
         self._rot = rotational_ocp(disturbance=False, lag=False)
-        self._trans = translational_ocp(len(plan.obstacles), "world", lag=False)
+        self._trans = translational_ocp(
+            len(plan.obstacles), "world", lag=False, terminal_curvature=False
+        )
         t0 = time.perf_counter()
         self._s, self.build_time_s = _load_solver(len(plan.obstacles), self.N, self.dt)
         gains, w = scenario.controller.geometric, cfg.weights

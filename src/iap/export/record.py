@@ -75,7 +75,8 @@ class RecordingSolver(StageLoops):
 
     def set_cost(self, stage: int, field: str, value: FloatArray) -> None:
         # column-major, as acados' own cost_set passes it
-        self._rec.record("COST", self._i, stage, field, np.ravel(np.asarray(value), order="F"))
+        full = self._inner.full_cost(stage, field, value)  # what the solver takes
+        self._rec.record("COST", self._i, stage, field, np.ravel(np.asarray(full), order="F"))
         self._inner.set_cost(stage, field, value)
 
     def set_params(self, stage: int, p: FloatArray) -> None:

@@ -30,7 +30,9 @@ from ctypes import c_char_p, c_int, c_void_p
 from pathlib import Path
 from typing import Any
 
+import casadi as ca
 import numpy as np
+import scipy.linalg
 
 from iap.control.gmpc import problem as problem_module
 from iap.control.gmpc import stage_io
@@ -97,13 +99,14 @@ def _acados_ocp(ch: ChannelOcp, horizon: int, name: str, export_dir: Path, hpipm
     model.x, model.u, model.p = ch.x, ch.u, ch.p
     model.disc_dyn_expr = ch.x_next
     model.cost_y_expr = ch.y
-    model.cost_y_expr_e = ch.y_e
+    # one QP per step (SQP-RTI): the terminal row's curvature rows too (ChannelOcp)
+    model.cost_y_expr_e = ca.vertcat(ch.y_e, ch.y_e_curvature)
     if ch.h.shape[0]:
         model.con_h_expr = ch.h
     model.con_h_expr_e = ch.h_e
     ocp.model = model
     nx, nu = ch.x.shape[0], ch.u.shape[0]
-    ny, ny_e = ch.y.shape[0], ch.y_e.shape[0]
+    ny, ny_e = ch.y.shape[0], model.cost_y_expr_e.shape[0]
     nh, nh_e = ch.h.shape[0], ch.h_e.shape[0]
     ocp.dims.N = horizon
     ocp.parameter_values = np.zeros(ch.p.shape[0])
@@ -260,6 +263,9 @@ class AcadosChannelSolver:
         self._X, self._U = np.empty((N + 1, self.nx)), np.empty((N, self.nu))
         self._P = np.empty((N + 1, npar))
         self._P_at = [self._P[i].ctypes.data for i in range(N + 1)]
+        ch = self.ch  # stage N's multipliers: lower and upper of each row and slack
+        n_slack_e = len(ch.bx_idx) + ch.ng_e + len(ch.h_e_soft)
+        self._lam_e = np.empty(2 * (len(ch.bx_idx) + ch.ng_e + ch.h_e.shape[0] + n_slack_e))
 
     @staticmethod
     def _ptr(a: FloatArray) -> int:
@@ -267,7 +273,16 @@ class AcadosChannelSolver:
         return int(a.ctypes.data)
 
     def set_cost(self, stage: int, field: str, value: FloatArray) -> None:
-        self._solver.cost_set(stage, field, value)  # set-up only: the stock, checked call
+        # set-up only: the stock, checked call
+        self._solver.cost_set(stage, field, self.full_cost(stage, field, value))
+
+    def full_cost(self, stage: int, field: str, value: FloatArray) -> FloatArray:
+        """The cost data as this solver takes it: stage N's "W" (ny_e, ny_e) with the
+        curvature rows' weight 1 after it (their scale is in the parameters)."""
+        n_curv = self.ch.y_e_curvature.shape[0]
+        if stage != self.N or field != "W" or not n_curv:
+            return value
+        return np.asarray(scipy.linalg.block_diag(value, np.eye(n_curv)))
 
     def set_params(self, stage: int, p: FloatArray) -> None:
         self._P[stage] = p
@@ -380,6 +395,15 @@ class AcadosChannelSolver:
         su = np.empty(ns_e)
         self._out_get(self._config, self._dims, self._out, self.N, b"su", self._ptr(su))
         return su
+
+    def terminal_multipliers(self) -> FloatArray:
+        """The multipliers of the terminal nonlinear rows' upper bounds (nh_e,) at the
+        last solution. acados orders a stage's multipliers lower (bounds, linear,
+        nonlinear), upper (the same), then the slacks' bounds."""
+        nb, ng, nh = len(self.ch.bx_idx), self.ch.ng_e, self.ch.h_e.shape[0]
+        self._out_get(self._config, self._dims, self._out, self.N, b"lam", self._ptr(self._lam_e))
+        start = 2 * (nb + ng) + nh
+        return self._lam_e[start : start + nh].copy()
 
 
 @contextlib.contextmanager
@@ -530,3 +554,6 @@ class FailoverChannelSolver:
 
     def terminal_slack(self) -> FloatArray:
         return self._active.terminal_slack()
+
+    def terminal_multipliers(self) -> FloatArray:
+        return self._active.terminal_multipliers()

@@ -139,6 +139,10 @@ class ChannelBackend(Protocol):
         """Upper slacks of the terminal soft constraints (0 where they hold exactly),
         ordered: state bounds, linear, nonlinear."""
 
+    def terminal_multipliers(self) -> FloatArray:
+        """Multipliers of the terminal nonlinear rows' upper bounds (nh_e,) at the last
+        solution (>= 0; the terminal row's curvature, ChannelOcp.y_e_curvature)."""
+
     def reset_memory(self) -> None:
         """Forget the iterate and the warm start (after a failed solve); the data set
         stays."""

@@ -79,6 +79,17 @@ SLACK_TOL = 1e-6  # a terminal slack below this counts as "held exactly"
 NO_SET_LEVEL, NO_SET_BOUND = 1.0, -H_LOWER
 FALLBACK_NONE, FALLBACK_SHIFTED, FALLBACK_TERMINAL_LAW = 0, 1, 2
 ALIGN_TOLERANCE_DEG = 3.0  # re-align the polytopes when the travel direction turns more
+#: The largest multiplier (x the terminal slack's L1 weight) the terminal row's
+#: curvature takes (problem.terminal_curvature_rows). The multiplier grows with the
+#: slack through its quadratic penalty, so the term's tangential stiffness, lam / g,
+#: stays at about that weight however far the terminal state is from the set. Far out
+#: the full term made HPIPM's QPs stop at their iteration limit (fast mode) or at a
+#: minimal step (robust mode) in paper-sim's first 2.3 s; capped, the term shrinks as
+#: 1 / g there and none did. Near the set it is whole: paper-flight's approach, where
+#: the plan alternated, binds with multipliers of 4.5-5.3 x that weight. Any weight
+#: leaves the iteration's fixed points where they are; this one only sets how it gets
+#: there (docs/gmpc.md, "Sixth pass").
+TERMINAL_CURVATURE_LAM_MAX = 10.0
 
 #: The channel solvers by ``backend`` name: each class is a ChannelBackend built as
 #: ``cls(channel OCP, horizon, tag)``. Adding a backend: its class and one entry here.
@@ -190,6 +201,14 @@ class GmpcController(OuterController):
             f"trans|{self.frame}|{len(self.plan.obstacles)}|{self.n_w}|lag{int(self.with_lag)}",
         )
         self.setup_time_s = time.perf_counter() - t0
+        # one SQP-RTI iteration per step: the terminal row's curvature goes into its QP
+        self._rti = not self.trans.converges and cfg.iterations_per_step == 1
+        curv = self.trans_ocp.layout.slices()
+        self._curv_lam, self._curv_z = curv["curv_lam"].start, curv["curv_z"]
+        self._z_e = self.trans_ocp.evaluator("z_e")
+        self._h_e_rot, self._h_e_trans = (
+            o.evaluator("h_e") for o in (self.rot_ocp, self.trans_ocp)
+        )
         # excluded set -> Reconfigured (reconfigure)
         self._reconfig_cache: dict[CacheKey, Reconfigured] = {}
         self._stacked = _StackedReferences()
@@ -361,6 +380,8 @@ class GmpcController(OuterController):
             h21=cfg.weights.h21,
             h22=cfg.weights.h22,
             eps_t=self.eps_t,
+            curv_lam=0.0,  # stage N's are set per step (_with_terminal_curvature)
+            curv_z=np.zeros(6),
         )
         if not self._plan_mass:
             self._fixed_trans["m"] = self.m
@@ -543,6 +564,7 @@ class GmpcController(OuterController):
         self.last_status: StepStatus | None = None  # the last step's two solves
         self.estimator.reset(trim)
         self._F_prev = self.estimator.F_a.copy()
+        self._terminal_lam = 0.0  # the translational terminal row's last multiplier
 
     def _trans_params(
         self, refs: Sequence[Reference], R_plan: FloatArray | None = None
@@ -588,14 +610,34 @@ class GmpcController(OuterController):
             w_ref=self._stacked(refs, "w_radps"),
             d_tau=self.estimator.d_T,
         )
+        self._p_end_rot = P[self.N]
         self.rot.set_params_stages(P)
 
     def _set_trans_params(
-        self, refs: list[Reference], X_rot_plan: FloatArray | None = None
+        self, refs: list[Reference], x_end: FloatArray, X_rot_plan: FloatArray | None = None
     ) -> None:
-        """Every stage, with the planned attitude where it is needed (_plan_in_trans)."""
+        """Every stage, with the planned attitude where it is needed (_plan_in_trans)
+        and the terminal row's curvature at the guess's last state ``x_end``."""
         R_plan = None if X_rot_plan is None else X_rot_plan[: len(refs), 0:9]
-        self.trans.set_params_stages(self._trans_params(refs, R_plan))
+        P = self._trans_params(refs, R_plan)
+        self._with_terminal_curvature(P[self.N], x_end)
+        self._p_end_trans = P[self.N]
+        self.trans.set_params_stages(P)
+
+    def _with_terminal_curvature(self, p_end: FloatArray, x_end: FloatArray) -> None:
+        """Stage N's parameters ``p_end`` (in place) with the translational terminal
+        row's curvature (problem.terminal_curvature_rows) about ``x_end``: its
+        multiplier at the last solution and its residual z_e there. Zero (the
+        template's) where the row did not bind, and for a solver that converges or
+        takes more than one SQP iteration per step (the rows hold the linearisation
+        point fixed). The multiplier is capped (TERMINAL_CURVATURE_LAM_MAX)."""
+        if self._terminal_lam <= 0.0:
+            return
+        z = self._z_e(x_end, p_end)
+        p_end[self._curv_lam] = min(
+            self._terminal_lam, TERMINAL_CURVATURE_LAM_MAX * self.cfg.terminal_slack_weight
+        )
+        p_end[self._curv_z] = z
 
     def _initial_guess(
         self, x_rot: FloatArray, x_trans: FloatArray
@@ -684,10 +726,14 @@ class GmpcController(OuterController):
         if not unchanged:
             self._set_rot_params(refs)
         if not self._plan_in_trans:
-            if unchanged:  # only F_prev, a stage-0 parameter, changed
+            if unchanged:  # only F_prev, a stage-0 parameter, and stage N's curvature
                 self.trans.set_params(0, self._trans_params(refs[:1])[0])
+                p_end = self._trans_params(refs[-1:])[0]
+                self._with_terminal_curvature(p_end, guess[2][-1])
+                self._p_end_trans = p_end
+                self.trans.set_params(self.N, p_end)
             else:
-                self._set_trans_params(refs)
+                self._set_trans_params(refs, guess[2][-1])
         self._align_polytopes(refs[-1].p_m - p_m)
 
     def _solve_channels(
@@ -702,10 +748,13 @@ class GmpcController(OuterController):
             X_rot_plan = X_r.copy()
             X_rot_plan[0, 0:9] = R.ravel()  # stage 0: the measured attitude
             if self._plan_in_trans:
-                self._set_trans_params(refs, X_rot_plan)
+                self._set_trans_params(refs, guess[2][-1], X_rot_plan)
             if self.n_w:
                 self._set_producible_rows(X_rot_plan)
         status_t, X_t, U_t = self._solve_rows(self.trans, self._ws_trans, guess[2:4], iters)
+        self._terminal_lam = 0.0
+        if status_t.usable and self._rti:  # the next step's curvature of the terminal row
+            self._terminal_lam = max(0.0, float(self.trans.terminal_multipliers()[0]))
         return StepStatus(rot=status_r, trans=status_t), X_r, U_r, X_t, U_t
 
     def _solve_rows(
@@ -775,17 +824,34 @@ class GmpcController(OuterController):
         return u_out
 
     def _terminal_held(self, fallback: int, t: float) -> tuple[bool, float]:
-        """(terminal constraints held exactly, the larger terminal-set slack), counted."""
+        """(terminal constraints held exactly, the larger terminal-set slack), counted.
+        Held: both slacks zero and the plan's last state inside both sets, the rows
+        evaluated there. A QP sees each row linearised at the guess, and its tangent
+        half-space contains the set: with zero slack the plan once ended at g = 7
+        (paper-flight, docs/gmpc.md "Sixth pass")."""
         slack = max(
             float(self.rot.terminal_slack()[len(self.rot_ocp.bx_idx)]),
             float(self.trans.terminal_slack()[self.trans_ocp.ng_e]),
         )
-        exact = fallback == FALLBACK_NONE and self._has_sets and slack <= SLACK_TOL
+        exact = (
+            fallback == FALLBACK_NONE
+            and self._has_sets
+            and slack <= SLACK_TOL
+            and self._plan_ends_in_sets()
+        )
         if exact:
             self._terminal_exact_steps += 1
             if self._first_exact_t is None:
                 self._first_exact_t = t
         return exact, slack
+
+    def _plan_ends_in_sets(self) -> bool:
+        """Both terminal rows sqrt(V / eps) <= 1 (h_e's first) at the last solution's
+        final state, with stage N's parameters as sent."""
+        assert self._prev is not None  # the step just solved
+        _, X_r, _, X_t, _ = self._prev
+        rows = ((self._h_e_rot, X_r, self._p_end_rot), (self._h_e_trans, X_t, self._p_end_trans))
+        return all(float(h(X[-1], p)[0]) <= 1.0 + SLACK_TOL for h, X, p in rows)
 
     def _fallback(self, state: PlatformState, ref: Reference, t: float) -> tuple[FloatArray, int]:
         """The shifted previous solution while it lasts and for at most

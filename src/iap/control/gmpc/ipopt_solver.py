@@ -69,6 +69,8 @@ class IpoptChannelSolver(StageLoops):
         self._su_e = np.zeros(len(ch.bx_idx) + ch.ng_e + len(ch.h_e_soft))
         self._solver: _Nlp | None = None
         self._terminal_slack_idx: list[int] = []
+        self._upper_h_e = np.zeros(0, dtype=int)  # offsets in g (set when built)
+        self._lam_h_e = np.zeros(ch.h_e.shape[0])
 
     # ---- the ChannelBackend calls ---------------------------------------------------
     def set_params(self, stage: int, p: npt.ArrayLike) -> None:
@@ -98,6 +100,9 @@ class IpoptChannelSolver(StageLoops):
 
     def terminal_slack(self) -> FloatArray:
         return self._su_e.copy()
+
+    def terminal_multipliers(self) -> FloatArray:
+        return self._lam_h_e.copy()
 
     # ---- the NLP -------------------------------------------------------------------
     def _soft_terms(
@@ -163,6 +168,7 @@ class IpoptChannelSolver(StageLoops):
         slacks: list[ca.MX] = []
         slack_cost: Any = 0
         self._terminal_slack_idx = []
+        upper_h_e: list[int] = []  # blocks of g: the terminal nonlinear rows' upper bounds
         for i in range(N + 1):
             x, p = X[:, i], P[:, i]
             d = self._data[i]
@@ -182,8 +188,11 @@ class IpoptChannelSolver(StageLoops):
                 y = yef(x, p)
                 J += 0.5 * ca.mtimes([y.T, ca.DM(d["W"]), y])
             exprs, lo, hi, soft = self._soft_terms(i, x, u_i, p)
+            first_h = len(exprs) - (ch.h_e.shape[0] if i == N else 0)  # _soft_terms' order
             k_soft = 0
-            for e, lo_j, hi_j, s_j in zip(exprs, lo, hi, soft, strict=True):
+            for k, (e, lo_j, hi_j, s_j) in enumerate(zip(exprs, lo, hi, soft, strict=True)):
+                if i == N and k >= first_h:  # the row's upper bound: the next block of g
+                    upper_h_e.append(len(g) + (1 if s_j else 0))
                 if not s_j:
                     g.append(e)
                     lbg.append([lo_j])
@@ -215,6 +224,8 @@ class IpoptChannelSolver(StageLoops):
             "ipopt.sb": "yes",
         }
         solver = ca.nlpsol(self.name, "ipopt", nlp, opts)
+        block_start = np.cumsum([0] + [np.size(a) for a in lbg])
+        self._upper_h_e = block_start[upper_h_e]
         lbg_v = np.concatenate([np.ravel(a) for a in lbg])
         ubg_v = np.concatenate([np.ravel(a) for a in ubg])
         lbw = np.full(w.shape[0], -np.inf)
@@ -236,4 +247,5 @@ class IpoptChannelSolver(StageLoops):
         slack = wopt[(N + 1) * nx + N * nu :]
         if self._terminal_slack_idx:
             self._su_e[: len(self._terminal_slack_idx)] = slack[self._terminal_slack_idx]
+        self._lam_h_e = np.asarray(sol["lam_g"]).ravel()[self._upper_h_e]
         return ipopt_status(solver.stats()["return_status"])

@@ -59,6 +59,7 @@ from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
+import numpy.typing as npt
 
 from iap.control.gmpc.layout import ParamLayout
 from iap.model.types import FloatArray
@@ -73,6 +74,9 @@ N_LEAD_ROWS = 6  # +-(F - F_a) <= lead per world axis; +-(tau - tau_a) <= lead p
 N_TORQUE_FACETS, N_SPEED_FACETS, N_FORCE_SIDES = 42, 32, 16
 TILT_STATE_INDEX = 8  # R0[2, 2] = e3^T R0 e3 in the row-major state
 TILT_RATE_STATE_INDICES = (9, 10)  # w0's roll and pitch components (body, rad/s)
+# the terminal rows are sqrt(|z|^2 + floor) <= 1 (|z|^2 = V / eps): the floor keeps the
+# square root differentiable at the set's centre
+TERMINAL_ROW_FLOOR = 1e-12
 
 
 def hat_sx(v: ca.SX) -> ca.SX:
@@ -127,16 +131,78 @@ class ChannelOcp:
     ng: int = 0
     ng_soft: int = 0
     ng_e: int = 0
+    # The terminal row's curvature for a one-QP-per-step solver (acados' SQP-RTI):
+    # least-squares rows of weight 1 appended to y_e (:func:`terminal_curvature_rows`;
+    # zero when their parameter curv_lam is). A solver that converges leaves them out.
+    # z_e: the row's whitened residual (h_e[0] = sqrt(|z_e|^2 + TERMINAL_ROW_FLOOR)).
+    y_e_curvature: ca.SX = field(default_factory=lambda: ca.SX(0, 1))
+    z_e: ca.SX = field(default_factory=lambda: ca.SX(0, 1))
     # numerical functions built lazily
     _fns: dict[str, ca.Function] = field(default_factory=dict)
 
+    def evaluator(self, name: str) -> FunctionCall:
+        """:meth:`fn` ``name`` as a :class:`FunctionCall` (the controller's per-step
+        evaluations)."""
+        return FunctionCall(self.fn(name))
+
     def fn(self, name: str) -> ca.Function:
-        """CasADi Function of (x, u, p) for 'x_next', 'y', 'h'; (x, p) for 'y_e', 'h_e'."""
+        """CasADi Function of (x, u, p) for 'x_next', 'y', 'h'; (x, p) for 'y_e', 'h_e',
+        'z_e'."""
         if name not in self._fns:
             expr = getattr(self, name)
             args = [self.x, self.p] if name.endswith("_e") else [self.x, self.u, self.p]
             self._fns[name] = ca.Function(f"{self.name}_{name}", args, [expr])
         return self._fns[name]
+
+
+class FunctionCall:
+    """A CasADi Function of dense vectors evaluated through its buffer interface: the
+    arguments are copied into arrays bound once. About 1 us a call, where the call
+    with numpy arguments costs about 50 us (their conversion)."""
+
+    def __init__(self, fn: ca.Function):
+        self._args = [np.zeros(fn.numel_in(i)) for i in range(fn.n_in())]
+        self._res = np.zeros(fn.numel_out(0))
+        self._buffer, self._eval = fn.buffer()
+        # casadi's stubs name the buffer's size too; its binding takes it from the buffer
+        for i, a in enumerate(self._args):
+            self._buffer.set_arg(i, a.data)  # type: ignore[call-arg]
+        self._buffer.set_res(0, self._res.data)  # type: ignore[call-arg]
+
+    def __call__(self, *args: npt.ArrayLike) -> FloatArray:
+        """The first output (flat) at ``args`` (each flattened column-major, as CasADi
+        takes them)."""
+        for a, v in zip(self._args, args, strict=True):
+            a[:] = np.ravel(v, order="F")
+        self._eval()
+        return self._res.copy()
+
+
+def terminal_curvature_rows(z: ca.SX, lam: ca.SX, z_bar: ca.SX) -> ca.SX:
+    """Least-squares rows r (weight 1) that put the terminal row's curvature into a
+    Gauss-Newton QP: the row is g(z) = sqrt(|z|^2 + f) <= 1 (f = TERMINAL_ROW_FLOOR),
+    z affine in the state, linearised at z_bar with multiplier lam (its value at the
+    last solution). Gauss-Newton sees only g's tangent plane there: where the row binds
+    with its slack active (the approach to the target), the QP moves the terminal
+    state along that plane for free, the next step linearises at the moved state, and
+    the plan's tail alternates between two solutions from step to step (measured:
+    paper-flight solved 27 steps twice for rows this alternation left out; docs/gmpc.md,
+    "Sixth pass"). The Lagrangian's term lam * grad^2 g (sequential convex QP, the
+    Hessian term acados adds for its convex-over-nonlinear constraints) removes it:
+
+        grad^2 g(z_bar) = (I - z_bar z_bar^T / g^2) / g,   g = g(z_bar)
+        r = sqrt(lam / g) (dz - kappa z_bar (z_bar^T dz)),  dz = z - z_bar,
+        kappa = 1 / (g (g + sqrt f))
+
+    so that r^T r = lam dz^T grad^2 g dz (kappa solves (I - kappa z_bar z_bar^T)^2 =
+    I - z_bar z_bar^T / g^2). r and its gradient vanish at z_bar: the QP's gradient
+    and every fixed point of the iteration are unchanged; only the step's curvature
+    is. g is convex, so the term is positive semidefinite."""
+    g = ca.sqrt(ca.dot(z_bar, z_bar) + TERMINAL_ROW_FLOOR)
+    kappa = 1.0 / (g * (g + np.sqrt(TERMINAL_ROW_FLOOR)))
+    dz = z - z_bar
+    rows: ca.SX = ca.sqrt(lam / g) * (dz - kappa * z_bar * ca.dot(z_bar, dz))
+    return rows
 
 
 def rotational_ocp(disturbance: bool = True, lag: bool = True) -> ChannelOcp:
@@ -205,7 +271,7 @@ def rotational_ocp(disturbance: bool = True, lag: bool = True) -> ChannelOcp:
     y = ca.vertcat(dR, e_R, w_e, u)
     y_e = ca.vertcat(dR, w_e)
     V_r = 0.25 * ca.dot(dR, dR) + 0.5 * h11 * ca.dot(w_e, w_e)
-    h_e = ca.vertcat(ca.sqrt(V_r / P["eps_r"] + 1e-12))
+    h_e = ca.vertcat(ca.sqrt(V_r / P["eps_r"] + TERMINAL_ROW_FLOOR))
     return ChannelOcp(
         "rot",
         x,
@@ -225,7 +291,11 @@ def rotational_ocp(disturbance: bool = True, lag: bool = True) -> ChannelOcp:
 
 
 def translational_ocp(
-    n_obstacles: int, force_frame: str, n_producible_facets: int = 0, lag: bool = True
+    n_obstacles: int,
+    force_frame: str,
+    n_producible_facets: int = 0,
+    lag: bool = True,
+    terminal_curvature: bool = True,
 ) -> ChannelOcp:
     """The position channel: x = (p0, v0, F_a) world, u = F (commanded) world.
 
@@ -244,7 +314,9 @@ def translational_ocp(
     paper's x = (p0, v0) with the force applied at once (the benchmark formulations).
     ``n_obstacles`` spheres; ``n_producible_facets`` hard rows A_F R_k^T F <= b_F keep
     the force in the producible set's F_in (matrix set per stage from the planned
-    attitude)."""
+    attitude). ``terminal_curvature`` (default): the terminal row's curvature rows and
+    their parameters (:func:`terminal_curvature_rows`; gmpc's SQP-RTI needs them, the
+    benchmark formulations leave them out)."""
     lay = (
         ParamLayout()
         .add("p_ref", 3)
@@ -267,6 +339,9 @@ def translational_ocp(
     if lag:
         lay.add("tau_F", 3)  # lag time constants per world axis (s)
         lay.add("d_F", 3)  # the observer's force estimate (world, N)
+    if terminal_curvature:  # terminal_curvature_rows' (0 at stages 0..N-1): the row's
+        # multiplier at the last solution and its whitened residual z where linearised
+        lay.add("curv_lam", 1).add("curv_z", 6)
     x = ca.SX.sym("x_trans", NX_TRANS_LAG if lag else NX_TRANS)
     u = ca.SX.sym("F", NU_TRANS)
     p = ca.SX.sym("p_trans", lay.size)
@@ -312,7 +387,11 @@ def translational_ocp(
             ((Fb[2] + m * g) / P["F_z_max"]) ** 2,
         ]
     h = ca.vertcat(*force, *obstacles) if force or obstacles else ca.SX(0, 1)
-    h_e = ca.vertcat(ca.sqrt(V_t / P["eps_t"] + 1e-12), *obstacles)
+    h_e = ca.vertcat(ca.sqrt(V_t / P["eps_t"] + TERMINAL_ROW_FLOOR), *obstacles)
+    # V_t / eps_t = |z_e|^2
+    z_e = ca.vertcat(
+        ca.sqrt(0.5 * P["h21"] / P["eps_t"]) * p_e, ca.sqrt(0.5 * P["h22"] / P["eps_t"]) * v_e
+    )
     return ChannelOcp(
         "trans",
         x,
@@ -332,6 +411,12 @@ def translational_ocp(
         + (N_LEAD_ROWS if lag else 0),
         ng_soft=N_SPEED_FACETS + (N_LEAD_ROWS if lag else 0),
         ng_e=N_SPEED_FACETS,
+        y_e_curvature=(
+            terminal_curvature_rows(z_e, P["curv_lam"], P["curv_z"])
+            if terminal_curvature
+            else ca.SX(0, 1)
+        ),
+        z_e=z_e,
     )
 
 
