@@ -17,6 +17,7 @@ from iap.control.base import PlatformState
 from iap.control.geometric import attitude_terminal_law
 from iap.control.gmpc.backend import ChannelBackend, SolveStatus, StageLoops, StepStatus
 from iap.control.gmpc.plan import PlanLimits, terminal_sets
+from iap.control.gmpc.problem import rotational_ocp, translational_ocp
 from iap.model.platform import PlatformModel
 from iap.reference import reference_from_scenario
 from iap.scenario.loader import load_scenario, with_overrides
@@ -371,7 +372,6 @@ def test_track_6d_tracks_position_and_attitude_independently(tmp_path):
 
 def test_generated_code_is_cached_per_shape():
     from iap.control.gmpc.acados_solver import AcadosChannelSolver, cache_root
-    from iap.control.gmpc.problem import rotational_ocp
 
     a = AcadosChannelSolver(rotational_ocp(), 20, "rot")
     b = AcadosChannelSolver(rotational_ocp(), 20, "rot")
@@ -449,7 +449,7 @@ def test_failover_replays_the_step_into_the_robust_twin(monkeypatch):
     from iap.control.gmpc import acados_solver
 
     monkeypatch.setattr(acados_solver, "AcadosChannelSolver", _FakeChannel)
-    pair = acados_solver.FailoverChannelSolver(None, 3, "t")
+    pair = acados_solver.FailoverChannelSolver(rotational_ocp(), 3, "t")
     assert isinstance(pair, ChannelBackend) and isinstance(pair.fast, ChannelBackend)
     pair.set_cost(3, "W", np.eye(2))
     pair.set_constraint(1, "lbu", [-1.0])
@@ -472,6 +472,29 @@ def test_failover_replays_the_step_into_the_robust_twin(monkeypatch):
     assert pair.get_u0() == 0.5 and pair.fast.iterate is not None  # fast continues
     pair.safe.status = SolveStatus.NAN
     assert pair.solve() is SolveStatus.NAN and pair.failovers == 2
+
+
+def test_the_twin_solves_the_step_without_the_terminal_rows_curvature(monkeypatch):
+    """The translational terminal row's curvature (stage N's curv_lam) is the fast
+    path's: the robust twin, replaying a step the fast solver failed, gets every
+    parameter but that one, which it takes as 0 (the plain Gauss-Newton QP)."""
+    from iap.control.gmpc import acados_solver
+
+    monkeypatch.setattr(acados_solver, "AcadosChannelSolver", _FakeChannel)
+    ocp = translational_ocp(0, "world")
+    lam = ocp.layout.slices()["curv_lam"]
+    pair = acados_solver.FailoverChannelSolver(ocp, 3, "t")
+    P = np.arange(4.0 * ocp.p.shape[0]).reshape(4, -1) + 1.0
+    pair.set_params_stages(P)
+    pair.set_iterate(np.zeros((4, 2)), np.zeros((3, 1)))
+    pair.fast.status = SolveStatus.QP_FAILURE
+    assert pair.solve() is SolveStatus.OK and pair.failovers == 1
+    for i in range(3):
+        assert np.array_equal(pair.safe.data["params", i], P[i])
+    expected = P[3].copy()
+    expected[lam] = 0.0
+    assert np.array_equal(pair.safe.data["params", 3], expected)
+    assert np.array_equal(pair.fast.data["params", 3], P[3])
 
 
 def test_a_qp_at_its_iteration_limit_is_not_taken_for_a_solution():

@@ -460,6 +460,11 @@ class StageRecord:
                 else:
                     into.set_constraint(i, field, store[i])
 
+    def params(self, stage: int) -> FloatArray:
+        """The parameters last given for ``stage`` (a copy)."""
+        p: FloatArray = self._values["p"][stage].copy()
+        return p
+
 
 class FailoverChannelSolver:
     """HPIPM in its fast mode, with a twin in its robust mode for the rare QP it fails
@@ -469,7 +474,10 @@ class FailoverChannelSolver:
     solver and are remembered; when its QP fails (HPIPM in "SPEED" mode occasionally
     returns NaN on a badly conditioned step), the same data and initial guess are
     replayed into the "ROBUST" twin, which solves the step, and the fast solver
-    continues from the twin's solution.
+    continues from the twin's solution. The twin solves the plain Gauss-Newton QP: stage
+    N's curvature of the translational terminal row (curv_lam, ChannelOcp) is 0 for it.
+    With it, the twin stopped at a minimal step on one step of 20 randomised
+    paper-flights (the shifted fallback flew it); without, none did.
     """
 
     description = f"{_METHOD} (speed mode, robust on failure)"
@@ -483,6 +491,8 @@ class FailoverChannelSolver:
         self.build_time_s = self.fast.build_time_s + self.safe.build_time_s
         self.built_now = self.fast.built_now or self.safe.built_now
         self._record = StageRecord(horizon)  # what the twin is given when it takes over
+        # the twin solves the plain Gauss-Newton QP, without the terminal row's curvature
+        self._curv_lam = ch.layout.slices()["curv_lam"] if ch.y_e_curvature.shape[0] else None
         self._guess: tuple[FloatArray, FloatArray] | None = None
         self._active = self.fast
         self.failovers = 0
@@ -537,6 +547,10 @@ class FailoverChannelSolver:
             return status
         self.failovers += 1
         self._record.replay(self.safe)
+        if self._curv_lam is not None:
+            p_end = self._record.params(self.N)
+            p_end[self._curv_lam] = 0.0
+            self.safe.set_params(self.N, p_end)
         if self._guess is not None:
             self.safe.set_iterate(*self._guess)
         status = self.safe.solve()
