@@ -727,10 +727,10 @@ class GmpcController(OuterController):
             self._set_rot_params(refs)
         if not self._plan_in_trans:
             if unchanged:  # only F_prev, a stage-0 parameter, and stage N's curvature
-                self.trans.set_params(0, self._trans_params(refs[:1])[0])
-                p_end = self._trans_params(refs[-1:])[0]
+                p_first, p_end = self._trans_params([refs[0], refs[-1]])
                 self._with_terminal_curvature(p_end, guess[2][-1])
                 self._p_end_trans = p_end
+                self.trans.set_params(0, p_first)
                 self.trans.set_params(self.N, p_end)
             else:
                 self._set_trans_params(refs, guess[2][-1])
