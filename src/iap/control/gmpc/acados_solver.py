@@ -249,8 +249,10 @@ class AcadosChannelSolver:
         self._nlp_get.argtypes = [c_void_p, c_void_p, c_char_p, c_void_p]
         self._nlp_solver = s.nlp_solver
         self._count = np.zeros(1, dtype=np.int64)
+        self._count_at = self._ptr(self._count)
         stat_m, stat_n = self._get_count(b"stat_m"), self._get_count(b"stat_n")
         self._stat_m, self._stat = stat_m, np.zeros((stat_n + 1) * stat_m)
+        self._stat_at = self._ptr(self._stat)
         # whole-horizon transfers in one C call each (stage_io.c), given these functions
         self._io = stage_io.library(cache_root())
         self._params_at = stage_io.address(self._params)
@@ -266,6 +268,11 @@ class AcadosChannelSolver:
         ch = self.ch  # stage N's multipliers: lower and upper of each row and slack
         n_slack_e = len(ch.bx_idx) + ch.ng_e + len(ch.h_e_soft)
         self._lam_e = np.empty(2 * (len(ch.bx_idx) + ch.ng_e + ch.h_e.shape[0] + n_slack_e))
+        # the per-step reads' and x0's buffers, addresses taken once (``a.ctypes`` costs
+        # about 4 µs a call)
+        self._su_e, self._x0, self._u0 = np.empty(n_slack_e), np.empty(self.nx), np.empty(self.nu)
+        self._lam_e_at, self._su_e_at = self._ptr(self._lam_e), self._ptr(self._su_e)
+        self._x0_at, self._u0_at = self._ptr(self._x0), self._ptr(self._u0)
 
     @staticmethod
     def _ptr(a: FloatArray) -> int:
@@ -318,9 +325,9 @@ class AcadosChannelSolver:
         assert status == 0, f"acados constraints_model_set({field}) returned {status}"
 
     def set_x0(self, x0: FloatArray) -> None:
-        x0 = np.ascontiguousarray(x0, dtype=float)
-        self._con_set(self._config, self._dims, self._in, 0, b"lbx", self._ptr(x0))
-        self._con_set(self._config, self._dims, self._in, 0, b"ubx", self._ptr(x0))
+        self._x0[:] = x0
+        self._con_set(self._config, self._dims, self._in, 0, b"lbx", self._x0_at)
+        self._con_set(self._config, self._dims, self._in, 0, b"ubx", self._x0_at)
 
     def set_constraint(self, stage: int, field: str, value: FloatArray) -> None:
         v = np.ascontiguousarray(value, dtype=float)
@@ -356,7 +363,7 @@ class AcadosChannelSolver:
         iters = self._get_count(b"sqp_iter")
         if iters < 1:
             return 0, 0
-        self._nlp_get(self._config, self._nlp_solver, b"statistics", self._ptr(self._stat))
+        self._nlp_get(self._config, self._nlp_solver, b"statistics", self._stat_at)
         # column-major, one row per SQP iteration (0..iters): iteration, then one
         # column per statistic (SQP-RTI: the QP's status, its iterations)
         rows = min(self._stat_m, iters + 1)
@@ -365,7 +372,7 @@ class AcadosChannelSolver:
 
     def _get_count(self, field: bytes) -> int:
         """An integer statistic of the solver ("sqp_iter", "stat_m", "stat_n")."""
-        self._nlp_get(self._config, self._nlp_solver, field, self._count.ctypes.data)
+        self._nlp_get(self._config, self._nlp_solver, field, self._count_at)
         return int(self._count[0])
 
     def solve_code(self) -> int:
@@ -384,24 +391,21 @@ class AcadosChannelSolver:
         self._io.iap_out_stages(out_fn, c, d, o, b"u", self.N, self._U.ctypes.data, self.nu)
 
     def get_u0(self) -> FloatArray:
-        u = np.empty(self.nu)
-        self._out_get(self._config, self._dims, self._out, 0, b"u", self._ptr(u))
-        return u
+        self._out_get(self._config, self._dims, self._out, 0, b"u", self._u0_at)
+        return self._u0.copy()
 
     def terminal_slack(self) -> FloatArray:
         """Upper slacks of the terminal soft constraints (0 where they hold exactly),
         ordered as acados orders them: state bounds, linear, nonlinear."""
-        ns_e = len(self.ch.bx_idx) + self.ch.ng_e + len(self.ch.h_e_soft)
-        su = np.empty(ns_e)
-        self._out_get(self._config, self._dims, self._out, self.N, b"su", self._ptr(su))
-        return su
+        self._out_get(self._config, self._dims, self._out, self.N, b"su", self._su_e_at)
+        return self._su_e.copy()
 
     def terminal_multipliers(self) -> FloatArray:
         """The multipliers of the terminal nonlinear rows' upper bounds (nh_e,) at the
         last solution. acados orders a stage's multipliers lower (bounds, linear,
         nonlinear), upper (the same), then the slacks' bounds."""
         nb, ng, nh = len(self.ch.bx_idx), self.ch.ng_e, self.ch.h_e.shape[0]
-        self._out_get(self._config, self._dims, self._out, self.N, b"lam", self._ptr(self._lam_e))
+        self._out_get(self._config, self._dims, self._out, self.N, b"lam", self._lam_e_at)
         start = 2 * (nb + ng) + nh
         return self._lam_e[start : start + nh].copy()
 
@@ -445,6 +449,17 @@ class StageRecord:
             self._set[field] = np.zeros(self.N + 1, dtype=bool)
         store[stages] = values
         self._set[field][stages] = True
+
+    def put_one(self, field: str, stage: int, value: FloatArray) -> None:
+        """:meth:`put` for one stage (``value``: its row), without the fancy indexing
+        (the hot path's calls: x0 and a stage's parameters, every step)."""
+        key = field + "_e" if field != "p" and stage == self.N else field
+        store = self._values.get(key)
+        if store is None or np.shape(value) != store.shape[1:]:
+            self.put(field, [stage], np.asarray(value, dtype=float)[None])
+            return
+        store[stage] = value
+        self._set[key][stage] = True
 
     def replay(self, into: ChannelBackend) -> None:
         """Every recorded value, stage by stage, into the backend ``into``."""
@@ -507,7 +522,7 @@ class FailoverChannelSolver:
         self.safe.set_cost(stage, field, value)
 
     def set_params(self, stage: int, p: FloatArray) -> None:
-        self._record.put("p", [stage], np.asarray(p, dtype=float)[None])
+        self._record.put_one("p", stage, p)
         self.fast.set_params(stage, p)
 
     def set_params_stages(self, P: FloatArray) -> None:
@@ -521,15 +536,15 @@ class FailoverChannelSolver:
         self.fast.set_stage_constraints(stages, field, values)
 
     def set_x0(self, x0: FloatArray) -> None:
-        self._record.put("x0", [0], np.asarray(x0, dtype=float)[None])
+        self._record.put_one("x0", 0, x0)
         self.fast.set_x0(x0)
 
     def set_constraint(self, stage: int, field: str, value: FloatArray) -> None:
-        self._record.put(field, [stage], np.asarray(value, dtype=float)[None])
+        self._record.put_one(field, stage, value)
         self.fast.set_constraint(stage, field, value)
 
     def set_matrix(self, stage: int, field: str, value: FloatArray) -> None:
-        self._record.put(field, [stage], np.asarray(value, dtype=float)[None])
+        self._record.put_one(field, stage, value)
         self.fast.set_matrix(stage, field, value)
 
     def set_iterate(self, X: FloatArray, U: FloatArray) -> None:
