@@ -406,7 +406,7 @@ class _FakeChannel(StageLoops):
 
     def __init__(self, ch, horizon, tag, hpipm_mode="SPEED"):
         self.name, self.N, self.nx, self.nu = f"fake_{hpipm_mode}", horizon, 2, 1
-        self.data, self.status, self.iterate = {}, SolveStatus.OK, None
+        self.data, self.status, self.iterate, self.solves = {}, SolveStatus.OK, None, 0
 
     def set_cost(self, stage, field, value):
         self.data["cost", stage, field] = np.array(value)
@@ -427,6 +427,7 @@ class _FakeChannel(StageLoops):
         self.iterate = (np.array(X), np.array(U))
 
     def solve(self):
+        self.solves += 1
         return self.status
 
     def get_iterate(self):
@@ -474,6 +475,36 @@ def test_failover_replays_the_step_into_the_robust_twin(monkeypatch):
     assert pair.solve() is SolveStatus.NAN and pair.failovers == 2
 
 
+def test_the_twin_goes_on_with_the_step_it_took_over(monkeypatch):
+    """A step of several SQP iterations (the first step's converged solve) whose QP the
+    fast solver failed: the twin, having taken one, takes the next ones too while
+    nothing is set in between, instead of the fast solver failing each in turn (and
+    the whole record replayed each time). Any new data ends it."""
+    from iap.control.gmpc import acados_solver
+
+    monkeypatch.setattr(acados_solver, "AcadosChannelSolver", _FakeChannel)
+    pair = acados_solver.FailoverChannelSolver(rotational_ocp(), 3, "t")
+    pair.set_x0([1.0, 2.0])
+    pair.set_iterate(np.zeros((4, 2)), np.full((3, 1), 0.5))
+    pair.fast.status = SolveStatus.QP_MAX_ITER
+    assert pair.solve() is SolveStatus.OK and (pair.fast.solves, pair.safe.solves) == (1, 1)
+    for _ in range(3):  # the step's next SQP iterations
+        assert pair.solve() is SolveStatus.OK
+    assert (pair.fast.solves, pair.safe.solves, pair.failovers) == (1, 4, 1)
+    assert pair.fast.iterate is not None  # kept warm with the twin's iterate
+    pair.set_x0([1.0, 2.5])  # the next step: the fast solver first again
+    assert pair.solve() is SolveStatus.OK
+    assert (pair.fast.solves, pair.safe.solves, pair.failovers) == (2, 5, 2)
+    pair.fast.status = SolveStatus.OK
+    pair.set_iterate(np.zeros((4, 2)), np.full((3, 1), 0.5))
+    assert pair.solve() is SolveStatus.OK and (pair.fast.solves, pair.safe.solves) == (3, 5)
+    pair.fast.status = SolveStatus.QP_FAILURE  # a twin that fails too: the fast one next
+    pair.set_iterate(np.zeros((4, 2)), np.full((3, 1), 0.5))
+    assert pair.solve() is SolveStatus.OK and pair.failovers == 3
+    pair.safe.status = SolveStatus.NAN
+    assert pair.solve() is SolveStatus.NAN and (pair.fast.solves, pair.safe.solves) == (5, 8)
+
+
 def test_the_twin_solves_the_step_without_the_terminal_rows_curvature(monkeypatch):
     """The translational terminal row's curvature (stage N's curv_lam) is the fast
     path's: the robust twin, replaying a step the fast solver failed, gets every
@@ -510,7 +541,9 @@ def test_a_qp_at_its_iteration_limit_is_not_taken_for_a_solution():
     stats = sim.run().controller_stats
     assert fast.solve() is SolveStatus.QP_MAX_ITER and fast.last_qp() == (2, 50)
     assert not SolveStatus.QP_MAX_ITER.usable
-    assert stats["qp_failovers"] >= 10  # every step's (the first step's SQP iterations too)
+    # every step's translational QP (the first step's later SQP iterations stay with
+    # the twin that took its first; a re-solve with new rows tries the fast one again)
+    assert stats["qp_failovers"] >= stats["solves"] >= 10
     assert stats["failures"] == {"status": 0, "nan": 0, "timeout": 0}  # the twin solved
 
 

@@ -493,6 +493,11 @@ class FailoverChannelSolver:
     N's curvature of the translational terminal row (curv_lam, ChannelOcp) is 0 for it.
     With it, the twin stopped at a minimal step on one step of 20 randomised
     paper-flights (the shifted fallback flew it); without, none did.
+
+    Within a step of several SQP iterations (the first step's converged solve), once
+    the twin has taken a QP it takes the step's next ones too, while nothing is set in
+    between: the fast solver had failed each of them in turn (a randomised start's
+    first step: six takeovers of 50 fast iterations each, docs/gmpc.md "Seventh pass").
     """
 
     description = f"{_METHOD} (speed mode, robust on failure)"
@@ -510,6 +515,7 @@ class FailoverChannelSolver:
         self._curv_lam = ch.layout.slices()["curv_lam"] if ch.y_e_curvature.shape[0] else None
         self._guess: tuple[FloatArray, FloatArray] | None = None
         self._active = self.fast
+        self._twin_holds = False  # the twin took the last QP and nothing was set since
         self.failovers = 0
 
     def instrument(self, wrap: Callable[[AcadosChannelSolver], Any]) -> None:
@@ -523,39 +529,53 @@ class FailoverChannelSolver:
 
     def set_params(self, stage: int, p: FloatArray) -> None:
         self._record.put_one("p", stage, p)
+        self._twin_holds = False
         self.fast.set_params(stage, p)
 
     def set_params_stages(self, P: FloatArray) -> None:
         self._record.put("p", np.arange(len(P)), P)
+        self._twin_holds = False
         self.fast.set_params_stages(P)
 
     def set_stage_constraints(
         self, stages: Sequence[int] | IntArray, field: str, values: FloatArray
     ) -> None:
         self._record.put(field, stages, values)
+        self._twin_holds = False
         self.fast.set_stage_constraints(stages, field, values)
 
     def set_x0(self, x0: FloatArray) -> None:
         self._record.put_one("x0", 0, x0)
+        self._twin_holds = False
         self.fast.set_x0(x0)
 
     def set_constraint(self, stage: int, field: str, value: FloatArray) -> None:
         self._record.put_one(field, stage, value)
+        self._twin_holds = False
         self.fast.set_constraint(stage, field, value)
 
     def set_matrix(self, stage: int, field: str, value: FloatArray) -> None:
         self._record.put_one(field, stage, value)
+        self._twin_holds = False
         self.fast.set_matrix(stage, field, value)
 
     def set_iterate(self, X: FloatArray, U: FloatArray) -> None:
         self._guess = (X, U)  # the caller hands over fresh arrays
+        self._twin_holds = False
         self.fast.set_iterate(X, U)
 
     def reset_memory(self) -> None:
+        self._twin_holds = False
         self.fast.reset_memory()
         self.safe.reset_memory()
 
     def solve(self) -> SolveStatus:
+        if self._twin_holds:  # the same step's next SQP iteration: the twin goes on
+            status = self.safe.solve()
+            if status.usable:
+                self.fast.set_iterate(*self.safe.get_iterate())
+                return status
+            self._twin_holds = False  # then the fast solver first, as on any QP
         self._active = self.fast
         status = self.fast.solve()
         if status.usable:
@@ -571,6 +591,7 @@ class FailoverChannelSolver:
         status = self.safe.solve()
         if status.usable:
             self._active = self.safe
+            self._twin_holds = True
             self.fast.reset_memory()
             self.fast.set_iterate(*self.safe.get_iterate())
         return status
