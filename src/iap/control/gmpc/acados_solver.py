@@ -275,7 +275,7 @@ class AcadosChannelSolver:
         self._x0_at, self._u0_at = self._ptr(self._x0), self._ptr(self._u0)
 
     @staticmethod
-    def _ptr(a: FloatArray) -> int:
+    def _ptr(a: np.ndarray[Any, Any]) -> int:
         """The address of ``a``'s data (a c_void_p argument; the caller keeps ``a``)."""
         return int(a.ctypes.data)
 
