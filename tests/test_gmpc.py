@@ -498,10 +498,10 @@ def test_the_twin_goes_on_with_the_step_it_took_over(monkeypatch):
     pair.fast.status = SolveStatus.OK
     pair.set_iterate(np.zeros((4, 2)), np.full((3, 1), 0.5))
     assert pair.solve() is SolveStatus.OK and (pair.fast.solves, pair.safe.solves) == (3, 5)
-    pair.fast.status = SolveStatus.QP_FAILURE  # a twin that fails too: the fast one next
+    pair.fast.status = SolveStatus.QP_FAILURE
     pair.set_iterate(np.zeros((4, 2)), np.full((3, 1), 0.5))
     assert pair.solve() is SolveStatus.OK and pair.failovers == 3
-    pair.safe.status = SolveStatus.NAN
+    pair.safe.status = SolveStatus.NAN  # a twin that fails too: the fast one next
     assert pair.solve() is SolveStatus.NAN and (pair.fast.solves, pair.safe.solves) == (5, 8)
 
 

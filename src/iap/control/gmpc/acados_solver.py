@@ -437,6 +437,7 @@ class StageRecord:
         self.N = horizon
         self._values: dict[str, FloatArray] = {}
         self._set: dict[str, BoolArray] = {}
+        self.changes = 0  # values put so far: equal counts, the same data
 
     def put(self, field: str, stages: Sequence[int] | IntArray, values: FloatArray) -> None:
         """``values`` (len(stages), ...): one row per stage. A bound or matrix of the
@@ -449,17 +450,19 @@ class StageRecord:
             self._set[field] = np.zeros(self.N + 1, dtype=bool)
         store[stages] = values
         self._set[field][stages] = True
+        self.changes += 1
 
     def put_one(self, field: str, stage: int, value: FloatArray) -> None:
         """:meth:`put` for one stage (``value``: its row), without the fancy indexing
         (the hot path's calls: x0 and a stage's parameters, every step)."""
         key = field + "_e" if field != "p" and stage == self.N else field
         store = self._values.get(key)
-        if store is None or np.shape(value) != store.shape[1:]:
+        if store is None:
             self.put(field, [stage], np.asarray(value, dtype=float)[None])
             return
         store[stage] = value
         self._set[key][stage] = True
+        self.changes += 1
 
     def replay(self, into: ChannelBackend) -> None:
         """Every recorded value, stage by stage, into the backend ``into``."""
@@ -515,7 +518,9 @@ class FailoverChannelSolver:
         self._curv_lam = ch.layout.slices()["curv_lam"] if ch.y_e_curvature.shape[0] else None
         self._guess: tuple[FloatArray, FloatArray] | None = None
         self._active = self.fast
-        self._twin_holds = False  # the twin took the last QP and nothing was set since
+        # the record's change count when the twin took the last QP; None: the fast
+        # solver's turn (a new guess or a reset since, or no takeover)
+        self._twin_took_at: int | None = None
         self.failovers = 0
 
     def instrument(self, wrap: Callable[[AcadosChannelSolver], Any]) -> None:
@@ -529,53 +534,47 @@ class FailoverChannelSolver:
 
     def set_params(self, stage: int, p: FloatArray) -> None:
         self._record.put_one("p", stage, p)
-        self._twin_holds = False
         self.fast.set_params(stage, p)
 
     def set_params_stages(self, P: FloatArray) -> None:
         self._record.put("p", np.arange(len(P)), P)
-        self._twin_holds = False
         self.fast.set_params_stages(P)
 
     def set_stage_constraints(
         self, stages: Sequence[int] | IntArray, field: str, values: FloatArray
     ) -> None:
         self._record.put(field, stages, values)
-        self._twin_holds = False
         self.fast.set_stage_constraints(stages, field, values)
 
     def set_x0(self, x0: FloatArray) -> None:
         self._record.put_one("x0", 0, x0)
-        self._twin_holds = False
         self.fast.set_x0(x0)
 
     def set_constraint(self, stage: int, field: str, value: FloatArray) -> None:
         self._record.put_one(field, stage, value)
-        self._twin_holds = False
         self.fast.set_constraint(stage, field, value)
 
     def set_matrix(self, stage: int, field: str, value: FloatArray) -> None:
         self._record.put_one(field, stage, value)
-        self._twin_holds = False
         self.fast.set_matrix(stage, field, value)
 
     def set_iterate(self, X: FloatArray, U: FloatArray) -> None:
         self._guess = (X, U)  # the caller hands over fresh arrays
-        self._twin_holds = False
+        self._twin_took_at = None
         self.fast.set_iterate(X, U)
 
     def reset_memory(self) -> None:
-        self._twin_holds = False
+        self._twin_took_at = None
         self.fast.reset_memory()
         self.safe.reset_memory()
 
     def solve(self) -> SolveStatus:
-        if self._twin_holds:  # the same step's next SQP iteration: the twin goes on
+        if self._twin_took_at == self._record.changes:  # the step's next SQP iteration
             status = self.safe.solve()
             if status.usable:
                 self.fast.set_iterate(*self.safe.get_iterate())
                 return status
-            self._twin_holds = False  # then the fast solver first, as on any QP
+            self._twin_took_at = None  # then the fast solver first, as on any QP
         self._active = self.fast
         status = self.fast.solve()
         if status.usable:
@@ -591,7 +590,7 @@ class FailoverChannelSolver:
         status = self.safe.solve()
         if status.usable:
             self._active = self.safe
-            self._twin_holds = True
+            self._twin_took_at = self._record.changes
             self.fast.reset_memory()
             self.fast.set_iterate(*self.safe.get_iterate())
         return status
