@@ -87,7 +87,8 @@ class WrenchEstimator:
             return np.tile(self.d_F, (len(R), 1))
         if mass_apart:
             return self.split.force_world(R) / (1.0 + self.split.gamma)
-        return self.split.gamma * self.F_a + self.split.force_world(R)
+        force: FloatArray = self.split.gamma * self.F_a + self.split.force_world(R)
+        return force
 
     def plan_mass(self) -> float:
         """The mass the MPC plans with: m_t / (1 + gamma) with the split (the thrust

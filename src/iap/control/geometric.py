@@ -112,7 +112,8 @@ def position_terminal_law(
     v_d = ref.v_mps + v_d_rel
     v_d_dot = ref.a_mps2 + v_d_rel_dot
     F_world = m_t * (-k4 * (v - v_d) - g * E3 + v_d_dot)
-    return R.T @ F_world
+    F_body: FloatArray = R.T @ F_world
+    return F_body
 
 
 class GeometricController(OuterController):

@@ -97,7 +97,8 @@ class _MovingTarget:
     def _body_rate(self, t_s: float) -> FloatArray:
         R_m, R_p = self.pose(t_s - _H)[1], self.pose(t_s + _H)[1]
         R = self.pose(t_s)[1]
-        return vee(R.T @ (R_p - R_m)) / (2 * _H)
+        w: FloatArray = vee(R.T @ (R_p - R_m)) / (2 * _H)
+        return w
 
     def _at(self, t_s: float) -> Reference:
         c, R = self._com(t_s)
