@@ -7,7 +7,9 @@ obstacle on the straight path, dt = 0.05 s, N = 20 and N = 40. For each horizon:
    step (``GmpcController(backend="ipopt")``); its states are *the* trajectory;
 2. every solver is then called at exactly those states, in order (so each warm-starts
    from its own previous solution), timing the whole ``compute`` call -- the time a
-   flight computer would spend -- on one pinned core;
+   flight computer would spend -- on one pinned core. The solvers take turns, block
+   by block of the states (:func:`interleaved_times`), so that their times sample the
+   same phases of the machine and their ratios are fair;
 3. every solver also flies the closed loop itself; its closed-loop cost
    sum_k T (N_r + N_t) (the OCP's stage cost along the flown trajectory) is compared
    with the reference's.
@@ -188,28 +190,56 @@ def reference_loop(sc, log=print) -> tuple[dict, float]:
 _COST_KEY = "__closed_loop_cost__"
 
 
+#: states each solver takes in turn in :func:`interleaved_times` (1 s of flight at 50 Hz)
+BLOCK_STEPS = 50
+
+
+def interleaved_times(
+    walkers: dict[str, tuple[OuterController, Simulation]],
+    states: list[PlatformState],
+    block: int = BLOCK_STEPS,
+) -> dict[str, np.ndarray]:
+    """Each controller's ``compute`` time (ms) at every state, in order. The controllers
+    take turns block by block of ``block`` states (the order rotating by one each
+    block), so all of them sample the same phases of the machine. This VM's speed
+    drifts by tens of percent within minutes: timed one after the other, two solvers
+    were compared on different machines (the careful naive's ratio came out 0.64x in one
+    session and 1.01x in the next). Each controller still sees every state in order
+    and warm-starts from its own previous solution."""
+    names = list(walkers)
+    times: dict[str, list[float]] = {n: [] for n in names}
+    for b, start in enumerate(range(0, len(states), block)):
+        turn = b % len(names)
+        for name in names[turn:] + names[:turn]:
+            ctrl, sim = walkers[name]
+            for ps in states[start : start + block]:
+                t0 = time.perf_counter()
+                ctrl.compute(ps, sim.reference)
+                times[name].append((time.perf_counter() - t0) * 1e3)
+    return {n: np.array(t) for n, t in times.items()}
+
+
 def run_horizon(horizon: int, duration_s: float, solvers=SOLVERS, log=print) -> dict:
     sc = bench_scenario(horizon, duration_s)
     ref_traj, ref_cost = reference_loop(sc, log)
     states = _states(Simulation(sc), ref_traj)
+    walkers = {}
+    for name in solvers:
+        sim = Simulation(sc)
+        walkers[name] = (make_controller(name, sim, sc), sim)
+        walkers[name][0].reset()
+    log(f"N = {horizon}: {', '.join(solvers)} along the reference trajectory, taking turns ...")
+    times = interleaved_times(walkers, states)
     results = {}
     for name in solvers:
-        log(f"N = {horizon}: {name} along the reference trajectory ...")
-        sim = Simulation(sc)
-        ctrl = make_controller(name, sim, sc)
-        ctrl.reset()
-        times = []
-        for ps in states:
-            t0 = time.perf_counter()
-            ctrl.compute(ps, sim.reference)
-            times.append((time.perf_counter() - t0) * 1e3)
-        fails = _failures(ctrl.stats())
+        fails = _failures(walkers[name][0].stats())
         log(f"N = {horizon}: {name} in closed loop ...")
+        sim = walkers[name][1]
         sim.controller = make_controller(name, sim, sc)
         res = sim.run()
         status = summarize(res, sim.model, sim.bounds)["status"]
         results[name] = SolverResult(
-            name, np.array(times[1:]), fails, closed_loop_cost(sc, sim, res.trajectory), status
+            name, times[name][1:], fails, closed_loop_cost(sc, sim, res.trajectory), status
         )
     rows = [results[n].row(ref_cost) for n in solvers]
     return {"horizon": horizon, "reference_cost": ref_cost, "rows": rows}
