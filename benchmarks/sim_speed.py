@@ -5,7 +5,8 @@ For paper-flight and paper-sim: the compiled physics step, and the closed-loop
 real-time factor (simulated s / wall s) with the geometric law and with gmpc, each with
 an outer period in one compiled call (the default) and stepped loop instant by loop
 instant (``Simulation(..., compiled_period=False)``; both fly the same trajectory).
-Each figure is the median of ``repeats`` runs (default 3; all are in the JSON line).
+Each figure is the median of ``repeats`` runs (default 3; all are in the JSON line), the
+configurations taking turns round by round (the machine's speed drifts).
 Prints a table and one JSON line. Not a test: numbers depend on the machine.
 """
 
@@ -36,30 +37,35 @@ def physics_step_us(name: str, n_steps: int = 20_000) -> float:
     return (time.perf_counter() - t0) / n_steps * 1e6
 
 
-def realtime_factors(
-    name: str, controller: str, compiled: bool, duration_s: float, repeats: int
-) -> list[float]:
-    """Simulated seconds per wall second of ``repeats`` closed-loop runs (after a short
-    warm-up). This machine is a VM whose speed drifts by tens of percent between
-    seconds, so one run is not a figure: the table gives the median."""
-    sc = with_overrides(
+def _scenario(name: str, controller: str, duration_s: float):
+    return with_overrides(
         load_scenario(name), duration_s=duration_s, **{"controller.kind": controller}
     )
-    Simulation(with_overrides(sc, duration_s=0.1), compiled_period=compiled).run()  # warm up
-    out = []
-    for _ in range(repeats):
-        r = Simulation(sc, compiled_period=compiled).run()
-        out.append(r.simulated_s / r.wall_time_s)
-    return out
+
+
+def realtime_factor(sc, compiled: bool) -> float:
+    """Simulated seconds per wall second of one closed-loop run of ``sc``."""
+    r = Simulation(sc, compiled_period=compiled).run()
+    return r.simulated_s / r.wall_time_s
 
 
 def measure(name: str, duration_s: float, repeats: int) -> dict[str, object]:
+    """The physics step and every (controller, path)'s real-time factors. The runs take
+    turns, round by round (each configuration once per round, after a short warm-up of
+    each): this machine is a VM whose speed drifts by tens of percent within minutes,
+    and configurations run one after the other would be timed on different machines.
+    One run is not a figure: the table gives the median over the rounds."""
     row: dict[str, object] = {"scenario": name, "physics_step_us": physics_step_us(name)}
-    for controller in CONTROLLERS:
-        for path, compiled in PATHS.items():
-            runs = realtime_factors(name, controller, compiled, duration_s, repeats)
-            row[f"realtime_factor_{controller}_{path}"] = float(np.median(runs))
-            row[f"realtime_factor_{controller}_{path}_runs"] = runs
+    configs = [(c, p, compiled) for c in CONTROLLERS for p, compiled in PATHS.items()]
+    for c, _, compiled in configs:  # warm up (compiled kernels, cached solvers loaded)
+        realtime_factor(_scenario(name, c, 0.1), compiled)
+    runs: dict[str, list[float]] = {f"{c}_{p}": [] for c, p, _ in configs}
+    for _ in range(repeats):
+        for c, p, compiled in configs:
+            runs[f"{c}_{p}"].append(realtime_factor(_scenario(name, c, duration_s), compiled))
+    for key, values in runs.items():
+        row[f"realtime_factor_{key}"] = float(np.median(values))
+        row[f"realtime_factor_{key}_runs"] = values
     return row
 
 
