@@ -1,6 +1,7 @@
 """The three reference flights keep every deterministic summary field (issue 12: the
 refactors change no behaviour). The recorded values are in tests/fixtures/behaviour/;
-tests/behaviour_record.py writes them."""
+tests/behaviour_record.py writes them. Each flight runs in a fresh interpreter with the
+CPU-dependent arithmetic (the BLAS kernels, numpy's SIMD loops) pinned, as recorded."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import json
 import math
 
 import pytest
-from behaviour_record import FIXTURES, SCENARIOS, fly
+from behaviour_record import FIXTURES, SCENARIOS, fly_pinned
 
 
 def _differences(recorded, now, path=""):
@@ -29,7 +30,7 @@ def _differences(recorded, now, path=""):
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_reference_flight_summary_is_unchanged(name):
     recorded = json.loads((FIXTURES / f"{name}.json").read_text())
-    now = fly(name)
+    now = fly_pinned(name)
     assert sorted(now) == sorted(recorded), "the summary's fields changed"
     diffs = [d for key in recorded for d in _differences(recorded[key], now[key], key)]
     assert not diffs, f"{len(diffs)} fields differ, first: {diffs[:5]}"
