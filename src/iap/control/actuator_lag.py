@@ -24,6 +24,8 @@ a first-order model only approximates: the fit residual is reported.
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -71,8 +73,19 @@ class ActuatorLag:
         }
 
 
-# what the identification reads from a scenario (the model is derived from it)
-_IDENT_FIELDS = {"platform", "sub_uav", "sub_uav_control", "simulation", "allocation"}
+# what the identification reads from a scenario besides the model (and the outer
+# rate): not the run's seed, initial state or disturbances, which a campaign varies
+_IDENT_FIELDS: dict[str, Any] = {
+    "platform": True,
+    "sub_uav": True,
+    "sub_uav_control": True,
+    "allocation": True,
+    "simulation": {
+        "physics_step_s",
+        "joint_limit_stiffness_nm_per_rad",
+        "joint_limit_damping_nms_per_rad",
+    },
+}
 _CACHE: dict[str, ActuatorLag] = {}
 _CACHE_SIZE = 32
 
@@ -80,17 +93,30 @@ _CACHE_SIZE = 32
 def identify_actuator_lag(scenario: Scenario, model: PlatformModel) -> ActuatorLag:
     """Fit the time constants to the simulated responses to wrench steps from hover.
 
-    Cached per process on the scenario fields it reads (a campaign's worker flies the
-    same platform many times; `iap check` and the controller ask for the same one).
+    Cached per process on what it reads: the model, the outer rate and the scenario's
+    ``_IDENT_FIELDS`` (a campaign's worker flies the same platform many times, each run
+    with its own seed and initial state; `iap check` and the controller ask for the
+    same one).
     """
     key = (
         f"{scenario.model_dump_json(include=_IDENT_FIELDS)}|{controller_section(scenario).rate_hz}"
+        f"|{_model_digest(model)}"
     )
     if key not in _CACHE:
         if len(_CACHE) >= _CACHE_SIZE:
             _CACHE.pop(next(iter(_CACHE)))
         _CACHE[key] = _identify(scenario, model)
     return _CACHE[key]
+
+
+def _model_digest(model: PlatformModel) -> str:
+    """A digest of every field of ``model`` (its arrays by value)."""
+    h = hashlib.sha256()
+    for f in dataclasses.fields(model):
+        value = np.asarray(getattr(model, f.name), dtype=float)
+        h.update(f"{f.name}{value.shape}".encode())
+        h.update(value.tobytes())
+    return h.hexdigest()
 
 
 def _identify(scenario: Scenario, model: PlatformModel) -> ActuatorLag:
