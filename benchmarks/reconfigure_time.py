@@ -3,7 +3,8 @@
 For each scenario: a fresh rebuild without sub-UAV 1 (new producible set, torque
 bound, terminal sets; the compiled solvers re-parametrised), then the other
 single-failure configurations precomputed (GmpcController.precompute_reconfigurations),
-then a switch to each precomputed one. Wall clock: run it on a quiet machine.
+then a switch to each precomputed one. Wall clock: run it on a quiet machine. The
+producible sets are computed, not loaded: the disk cache is off (iap.disk_cache).
 
     python benchmarks/reconfigure_time.py [scenario ...]
 """
@@ -18,8 +19,10 @@ import time
 
 import numpy as np
 
-from iap.scenario.loader import load_scenario
-from iap.sim.loop import Simulation
+os.environ["IAP_NO_DISK_CACHE"] = "1"  # time the computations, not their loading
+
+from iap.scenario.loader import load_scenario  # noqa: E402
+from iap.sim.loop import Simulation  # noqa: E402
 
 
 def main(names: list[str]) -> None:

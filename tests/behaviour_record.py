@@ -26,10 +26,12 @@ from iap.sim.loop import Simulation
 SCENARIOS = ("paper-flight", "paper-sim", "track-6d")
 #: Read by the libraries as they load, so set for a new interpreter: OpenBLAS's AVX2 kernels
 #: (numpy's and scipy's; every x86-64 CPU CI runs on has AVX2) and numpy's own SIMD loops
-#: held below AVX-512.
+#: held below AVX-512; and nothing loaded from the disk cache (a producible set computed
+#: by an unpinned process would carry that process's sums).
 PINNED_ENV = {
     "OPENBLAS_CORETYPE": "Haswell",
     "NPY_DISABLE_CPU_FEATURES": "X86_V4 AVX512_ICL AVX512_SPR",
+    "IAP_NO_DISK_CACHE": "1",
 }
 _MARK = "behaviour summary: "
 FIXTURES = Path(__file__).parent / "fixtures" / "behaviour"

@@ -8,6 +8,9 @@ import numpy as np
 import pytest
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+# results computed in a test (some with monkeypatched computations) stay in the test:
+# tests/test_disk_cache.py turns the disk cache on for itself
+os.environ["IAP_NO_DISK_CACHE"] = "1"
 
 from iap.model.platform import PlatformModel  # noqa: E402
 from iap.scenario.schema import PlatformSpec, SubUavSpec  # noqa: E402

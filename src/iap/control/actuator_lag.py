@@ -36,6 +36,7 @@ import numpy as np
 from iap.allocation import make_allocator
 from iap.control.base import controller_section
 from iap.control.sub_uav_attitude import SubUavAttitudeController
+from iap.disk_cache import memo
 from iap.dynamics.full_plant import FullPlant, PlantInputs
 from iap.model.platform import PlatformModel
 from iap.model.types import FloatArray
@@ -93,10 +94,10 @@ _CACHE_SIZE = 32
 def identify_actuator_lag(scenario: Scenario, model: PlatformModel) -> ActuatorLag:
     """Fit the time constants to the simulated responses to wrench steps from hover.
 
-    Cached per process on what it reads: the model, the outer rate and the scenario's
+    Cached on what it reads: the model, the outer rate and the scenario's
     ``_IDENT_FIELDS`` (a campaign's worker flies the same platform many times, each run
     with its own seed and initial state; `iap check` and the controller ask for the
-    same one).
+    same one), per process and on disk (:func:`iap.disk_cache.memo`).
     """
     key = (
         f"{scenario.model_dump_json(include=_IDENT_FIELDS)}|{controller_section(scenario).rate_hz}"
@@ -105,7 +106,7 @@ def identify_actuator_lag(scenario: Scenario, model: PlatformModel) -> ActuatorL
     if key not in _CACHE:
         if len(_CACHE) >= _CACHE_SIZE:
             _CACHE.pop(next(iter(_CACHE)))
-        _CACHE[key] = _identify(scenario, model)
+        _CACHE[key] = memo("actuator-lag", key, ActuatorLag, lambda: _identify(scenario, model))
     return _CACHE[key]
 
 

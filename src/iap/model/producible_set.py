@@ -35,7 +35,7 @@ the smallest ratio of a cone facet's inner offset (from c) to its outer one, so
 (F* is an intersection of shifted cones, smaller than O), part the product's price.
 The facet count trades that error against the planner's constraint count. The whole
 computation takes about 13 000 small SOCPs (1.4-2.6 s for the paper's platforms) and
-is cached per platform and bound within a process.
+is cached per platform and bound, within a process and on disk (iap.disk_cache).
 """
 
 from __future__ import annotations
@@ -51,6 +51,7 @@ import numpy.typing as npt
 import scipy.sparse as sp
 from scipy.spatial import HalfspaceIntersection
 
+from iap.disk_cache import memo
 from iap.errors import IapError
 from iap.model.capability import AlphaSocp
 from iap.model.force_cones import model_force_cones
@@ -242,9 +243,29 @@ class _ModelKey(_ArrayKey):
 def _compute_cached(
     mkey: _ModelKey, tn_key: _ArrayKey, tb_key: _ArrayKey, box: float, n_facets: int
 ) -> ProducibleSet:
+    """Per process (lru) and on disk (:func:`iap.disk_cache.memo`), on what W_in
+    depends on: the model's arms, thrust ranges, cones and weight, the torque polytope,
+    the box, the facet count, and the SOCP solver's version."""
+    key = "|".join(
+        [
+            *(f"{k.a.shape}:{k.a.tobytes().hex()}" for k in (mkey, tn_key, tb_key)),
+            repr(box),
+            str(n_facets),
+            clarabel.__version__,
+        ]
+    )
+    return memo(
+        "producible-set",
+        key,
+        ProducibleSet,
+        lambda: _compute(mkey.model, tn_key.a, tb_key.a, box, n_facets),
+    )
+
+
+def _compute(
+    model: PlatformModel, tn: FloatArray, tb: FloatArray, box: float, n_facets: int
+) -> ProducibleSet:
     t0 = time.perf_counter()
-    model: PlatformModel = mkey.model
-    tn, tb = tn_key.a, tb_key.a
     torque_vertices = polytope_vertices(tn, tb, np.zeros(3))
     c = np.array([0.0, 0.0, -model.hover_thrust_total_n])
     alpha = AlphaSocp(model, alpha_max=1.0)
