@@ -36,12 +36,19 @@ OFF_ENV = "IAP_NO_DISK_CACHE"
 T = TypeVar("T")
 
 
-def results_dir() -> Path:
-    """``$IAP_CACHE_DIR/results`` (default ``~/.cache/iap/results``)."""
-    base = os.environ.get("IAP_CACHE_DIR") or os.path.join(
-        os.environ.get("XDG_CACHE_HOME", os.path.expanduser("~/.cache")), "iap"
+def cache_base() -> Path:
+    """Where iap keeps everything it caches: ``$IAP_CACHE_DIR``, default
+    ``$XDG_CACHE_HOME/iap`` (``~/.cache/iap``); the compiled solvers in ``acados/``, the
+    benchmark's references in ``bench/``, the results here in ``results/``."""
+    return Path(
+        os.environ.get("IAP_CACHE_DIR")
+        or os.path.join(os.environ.get("XDG_CACHE_HOME", os.path.expanduser("~/.cache")), "iap")
     )
-    return Path(base) / "results"
+
+
+def results_dir() -> Path:
+    """``cache_base() / "results"``."""
+    return cache_base() / "results"
 
 
 @functools.cache

@@ -29,7 +29,7 @@ import numpy as np
 
 from iap.analysis.metrics import summarize
 from iap.control.base import OuterController, PlatformState
-from iap.control.gmpc.acados_solver import cache_root
+from iap.disk_cache import cache_base
 from iap.fingerprint import code_fingerprint
 from iap.scenario.loader import load_scenario, with_overrides
 from iap.sim.loop import Simulation
@@ -156,7 +156,7 @@ def reference_path(sc) -> Path:
     either computes it again."""
     spec = json.dumps({"code": code_fingerprint(), "scenario": sc.model_dump(mode="json")})
     key = hashlib.sha256(spec.encode()).hexdigest()[:16]
-    return cache_root().parent / "bench" / f"reference-{sc.name}-{key}.npz"
+    return cache_base() / "bench" / f"reference-{sc.name}-{key}.npz"
 
 
 def reference_loop(sc, log=print) -> tuple[dict, float]:

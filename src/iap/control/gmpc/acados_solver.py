@@ -39,6 +39,7 @@ from iap.control.gmpc import stage_io
 from iap.control.gmpc.acados_env import acados_install_dir, acados_template
 from iap.control.gmpc.backend import ChannelBackend, SolveStatus
 from iap.control.gmpc.problem import ChannelOcp
+from iap.disk_cache import cache_base
 from iap.model.types import BoolArray, FloatArray, IntArray
 
 log = logging.getLogger(__name__)
@@ -69,10 +70,8 @@ def acados_status(code: int) -> SolveStatus:
 
 
 def cache_root() -> Path:
-    base = os.environ.get("IAP_CACHE_DIR") or os.path.join(
-        os.environ.get("XDG_CACHE_HOME", os.path.expanduser("~/.cache")), "iap"
-    )
-    return Path(base) / "acados"
+    """The compiled solvers' folder: :func:`iap.disk_cache.cache_base` / "acados"."""
+    return cache_base() / "acados"
 
 
 # The formulation's source as this process imported it: read once, at import, so that a
