@@ -100,3 +100,13 @@ def test_off_computes_every_time(cache_dir, monkeypatch):
         disk_cache.memo("k", "a", actuator_lag.ActuatorLag, lambda: calls.append(1) or None)
     assert len(calls) == 2
     assert not cache_dir.exists()
+
+
+def test_an_unwritable_cache_keeps_nothing_and_the_result_is_used(tmp_path, monkeypatch):
+    monkeypatch.delenv(disk_cache.OFF_ENV, raising=False)
+    blocker = tmp_path / "not-a-folder"
+    blocker.write_text("")
+    monkeypatch.setenv("IAP_CACHE_DIR", str(blocker))  # results/ cannot be made under it
+    lag = actuator_lag.ActuatorLag(np.zeros(3), np.ones(3), 0.5)
+    _same(lag, disk_cache.memo("k", "a", actuator_lag.ActuatorLag, lambda: lag))
+    assert blocker.read_text() == ""

@@ -68,15 +68,24 @@ def memo(kind: str, key: str, cls: type[T], compute: Callable[[], T]) -> T:
     except (OSError, ValueError, TypeError, KeyError):
         pass  # absent, or not a result of this shape: computed again
     value = compute()
+    _store(path, json.dumps(_encode(value)))
+    return value
+
+
+def _store(path: Path, text: str) -> None:
+    """``text`` into ``path``, renamed into place whole; a read-only or full cache keeps
+    nothing (the result is used, not kept)."""
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+    except OSError:
+        return
+    try:
         with os.fdopen(fd, "w") as f:
-            json.dump(_encode(value), f)
+            f.write(text)
         os.replace(tmp, path)
     except OSError:
-        pass  # a read-only or full cache: the result is used, not kept
-    return value
+        Path(tmp).unlink(missing_ok=True)
 
 
 def _encode(value: Any) -> dict[str, Any]:

@@ -114,9 +114,9 @@ def _model_digest(model: PlatformModel) -> str:
     """A digest of every field of ``model`` (its arrays by value)."""
     h = hashlib.sha256()
     for f in dataclasses.fields(model):
-        value = np.asarray(getattr(model, f.name), dtype=float)
-        h.update(f"{f.name}{value.shape}".encode())
-        h.update(value.tobytes())
+        value = np.asarray(getattr(model, f.name))
+        h.update(f"{f.name}{value.shape}{value.dtype}".encode())
+        h.update(value.tobytes() if value.dtype != object else repr(value).encode())
     return h.hexdigest()
 
 
