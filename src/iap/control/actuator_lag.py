@@ -74,11 +74,10 @@ class ActuatorLag:
         }
 
 
-# what the identification reads from a scenario besides the model (and the outer
-# rate): not the run's seed, initial state or disturbances, which a campaign varies
+# what the identification reads from a scenario besides the model (its own digest; the
+# platform and sub-UAV tables are in it) and the outer rate: not the run's seed, initial
+# state or disturbances, which a campaign varies
 _IDENT_FIELDS: dict[str, Any] = {
-    "platform": True,
-    "sub_uav": True,
     "sub_uav_control": True,
     "allocation": True,
     "simulation": {
