@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from iap.cli.app import main
+from iap.control.gmpc import blasfeo_fast
 from iap.export.record import MAGIC, OPS
 
 pytestmark = pytest.mark.skipif(shutil.which("make") is None, reason="needs make and a C compiler")
@@ -42,6 +43,15 @@ def test_the_c_driver_matches_the_python_controller(exported: Path) -> None:
     assert result["solves"] == recorded["solves"] >= 2 * result["steps"]
     for key in ("median_ms", "p99_ms", "solve_median_ms"):
         assert result[key] > 0.0
+
+
+def test_the_driver_links_the_faster_blasfeo_routines(exported: Path) -> None:
+    """The driver defines HPIPM's faster inf norm itself (the dynamic linker binds
+    libhpipm's calls to it); the match above is with it."""
+    assert blasfeo_fast.status() == "installed"
+    assert "FAST_BLASFEO ?= blasfeo_fast.c" in (exported / "Makefile").read_text()
+    symbols = subprocess.run(["nm", "-D", "replay"], cwd=exported, capture_output=True, text=True)
+    assert " T blasfeo_dvecnrm_inf" in symbols.stdout
 
 
 def _solve_records(data: bytes) -> list[int]:

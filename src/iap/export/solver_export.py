@@ -18,6 +18,7 @@ from importlib.resources import files
 from pathlib import Path
 from typing import Any
 
+from iap.control.gmpc import blasfeo_fast
 from iap.control.gmpc.acados_env import acados_install_dir
 from iap.control.gmpc.acados_solver import AcadosChannelSolver, cache_root
 from iap.control.gmpc.controller import GmpcController
@@ -155,6 +156,11 @@ def _write_table(out_dir: Path, solvers: list[AcadosChannelSolver]) -> None:
 
 def _write_build(out_dir: Path, names: list[str]) -> None:
     shutil.copy2(Path(str(files("iap.export") / "driver.c")), out_dir / "driver.c")
+    # HPIPM's faster inf norm, linked ahead of libblasfeo, when it was checked against
+    # this acados' BLASFEO in this process (the export's flight loaded the solvers)
+    fast = blasfeo_fast.status() == "installed"
+    if fast:
+        shutil.copy2(blasfeo_fast.SOURCE, out_dir / blasfeo_fast.SOURCE.name)
     acados = acados_install_dir().resolve()
     dirs = " ".join(f"solvers/{n}" for n in names)
     (out_dir / "Makefile").write_text(
@@ -165,7 +171,10 @@ def _write_build(out_dir: Path, names: list[str]) -> None:
         "CPPFLAGS += -I. -I$(ACADOS_DIR)/include -I$(ACADOS_DIR)/include/acados "
         "-I$(ACADOS_DIR)/include/blasfeo/include -I$(ACADOS_DIR)/include/hpipm/include\n"
         f"SOLVER_DIRS := {dirs}\n"
-        "SRC := driver.c solvers.c $(foreach d,$(SOLVER_DIRS),$(shell find $(d) -name '*.c'))\n"
+        "# the faster, exact BLASFEO routines (docs/gmpc.md); FAST_BLASFEO= leaves them out\n"
+        f"FAST_BLASFEO ?= {blasfeo_fast.SOURCE.name if fast else ''}\n"
+        "SRC := driver.c solvers.c $(FAST_BLASFEO) "
+        "$(foreach d,$(SOLVER_DIRS),$(shell find $(d) -name '*.c'))\n"
         "OBJ := $(SRC:.c=.o)\n"
         "replay: $(OBJ)\n"
         "\t$(CC) $(OBJ) -o $@ -L$(ACADOS_DIR)/lib -Wl,--disable-new-dtags,-rpath,$(ACADOS_DIR)/lib "

@@ -17,6 +17,8 @@ import os
 from pathlib import Path
 from typing import Any
 
+from iap.control.gmpc import blasfeo_fast
+from iap.disk_cache import cache_base
 from iap.errors import IapError
 
 CASADI_FIX = "pip install --force-reinstall --no-deps casadi==3.8.2"
@@ -52,6 +54,8 @@ def acados_template() -> Any:
     os.environ.setdefault("TERA_PATH", str(install / "bin" / "t_renderer"))
     os.environ.setdefault("ACADOS_PYTHON_INTERFACE_PATH", str(install.parent / "acados_template"))
     lib = install / "lib"
+    # before libhpipm binds its BLASFEO calls (at load): HPIPM's faster, exact routines
+    blasfeo_fast.install(lib / "libblasfeo.so", cache_base() / "acados")
     for name in ("libblasfeo.so", "libhpipm.so", "libqpOASES_e.so", "libacados.so"):
         if (lib / name).exists():
             ctypes.CDLL(str(lib / name), mode=ctypes.RTLD_GLOBAL)
