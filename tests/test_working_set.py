@@ -156,3 +156,32 @@ def test_a_step_whose_sets_stay_short_falls_back():
     _, stats = _fly(6, rounds=1, duration_s=2.0)
     assert stats["failures"]["status"] > 0
     assert stats["fallback_shifted_steps"] + stats["fallback_terminal_law_steps"] > 0
+
+
+def test_residuals_follow_every_row_update_bit_for_bit():
+    """The kernels read transposed copies of C and D; after full and block updates
+    (per stage, some stages unchanged) the residuals are C x + D u - ug summed as the
+    docstring says, column by column from -ug, to the last bit."""
+    rng = np.random.default_rng(3)
+    N, nx, nu = 5, 4, 3
+    blocks = blocks_of([("facets", 6, True), ("lead", 2, False)], 3)
+    rows = WorkingSetRows(blocks, N, nx=nx, nu=nu)
+    rows.set_rows(rng.standard_normal((8, nx)), rng.standard_normal((8, nu)), np.ones(8))
+    C = rng.standard_normal((N, 8, nx))
+    C[2] = rows._C[2]  # stage 2 unchanged
+    rows.set_rows(C=C, ug=rng.uniform(0.5, 2.0, (N, 8)))
+    block = rng.standard_normal((N, 6, nu))
+    block[0] = rows._D[0, 0:6]  # stage 0's block unchanged
+    rows.set_row_block("D", slice(0, 6), block)
+    X, U = rng.standard_normal((N + 1, nx)), rng.standard_normal((N, nu))
+    want = np.empty((N, 8))
+    for k in range(N):
+        for i in range(8):
+            acc = -rows._ug[k, i]
+            for j in range(nx):
+                acc += rows._C[k, i, j] * X[k, j]
+            for j in range(nu):
+                acc += rows._D[k, i, j] * U[k, j]
+            want[k, i] = acc
+    assert np.array_equal(rows.residuals(X, U), want)
+    assert np.array_equal(rows._D[:, 0:6], block)
