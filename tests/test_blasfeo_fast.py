@@ -61,6 +61,23 @@ def test_the_check_refuses_a_routine_that_differs(tmp_path):
     assert found is not None and "nan" in found
 
 
+def test_a_blasfeo_that_differs_keeps_its_own_routine_and_says_so(tmp_path, monkeypatch, caplog):
+    """install() against a library whose norm differs loads nothing and warns once."""
+    source = tmp_path / "skips_nan.c"
+    source.write_text(
+        blasfeo_fast.SOURCE.read_text().replace(
+            "*ptr_norm = nan ? NAN : norm;", "*ptr_norm = norm;"
+        )
+    )
+    other = compiled(source, tmp_path, "test")
+    monkeypatch.setattr(blasfeo_fast, "_status", blasfeo_fast._status)
+    monkeypatch.setattr(blasfeo_fast, "_installed", blasfeo_fast._installed)
+    with caplog.at_level("WARNING", logger=blasfeo_fast.__name__):
+        status = blasfeo_fast.install.__wrapped__(other, tmp_path)
+    assert status.startswith("not installed: differs from") and "nan" in status
+    assert blasfeo_fast.status() == status and "infinity norm" in caplog.text
+
+
 def test_hpipm_reaches_the_faster_routine_and_flies_the_same():
     fast = _fly()
     plain = _fly(**{blasfeo_fast.OFF_VARIABLE: "1"})

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import ctypes
 import functools
+import logging
 import os
 from ctypes import POINTER, Structure, c_double, c_int, c_longlong, c_void_p
 from pathlib import Path
@@ -30,6 +31,7 @@ SOURCE = Path(__file__).with_name("blasfeo_fast.c")
 OFF_VARIABLE = "IAP_NO_BLASFEO_FAST"
 _installed: ctypes.CDLL | None = None
 _status = "not loaded"
+log = logging.getLogger(__name__)
 
 
 class _Dvec(Structure):
@@ -88,6 +90,7 @@ def install(libblasfeo: Path, cache_dir: Path) -> str:
     difference = _first_difference(ctypes.CDLL(str(so)), ctypes.CDLL(str(libblasfeo)))
     if difference is not None:
         _status = f"not installed: differs from {libblasfeo} ({difference})"
+        log.warning("HPIPM keeps BLASFEO's own infinity norm (about 7 %% slower): %s", _status)
         return _status
     _installed = ctypes.CDLL(str(so), mode=ctypes.RTLD_GLOBAL)
     _status = "installed"
