@@ -185,3 +185,5 @@ def test_residuals_follow_every_row_update_bit_for_bit():
             want[k, i] = acc
     assert np.array_equal(rows.residuals(X, U), want)
     assert np.array_equal(rows._D[:, 0:6], block)
+    with pytest.raises(ValueError, match="set_row_block"):
+        rows.set_row_block("D", slice(0, 5), block)  # 6 rows for a block of 5

@@ -122,7 +122,7 @@ class WorkingSetRows:
         self._C = np.zeros((N, self.n_full, nx))
         self._D = np.zeros((N, self.n_full, nu))
         # the same rows transposed, (N, cols, n_full): the residual kernels read them
-        # with the rows contiguous (vector loads; 2.4x faster, the same sums)
+        # with the rows contiguous (vector loads; about 1.9x faster, the same sums)
         self._Ct = np.zeros((N, nx, self.n_full))
         self._Dt = np.zeros((N, nu, self.n_full))
         self._ug = np.zeros((N, self.n_full))
@@ -169,8 +169,9 @@ class WorkingSetRows:
         :meth:`set_rows` for the rest of the rows unchanged."""
         store = self._C if field == "C" else self._D
         start, stop, step = rows.indices(store.shape[1])
-        assert step == 1, "a block of consecutive rows"
         values = np.ascontiguousarray(values, dtype=float)
+        if step != 1 or values.shape != (self.N, stop - start, store.shape[2]):
+            raise ValueError(f"set_row_block: {values.shape} for the rows {rows} of {field}")
         _block_update_into(store, self._transposed(field), self._dirty[field], values, start)
 
     def _transposed(self, field: str) -> FloatArray:
