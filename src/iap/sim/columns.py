@@ -12,11 +12,12 @@ world NED, MP body {F1}; quaternions world from body, scalar first.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -97,6 +98,7 @@ class ColumnGroup:
         return [name for i in subs for c in self.columns for name in c.names(i)]
 
     def values(self, facts: StepFacts, n_sub_uavs: int) -> list[object]:
+        """Each column's value, in :meth:`names` order (sub-UAV by sub-UAV)."""
         if not self.per_sub_uav:
             return [c.value(facts) for c in self.columns]
         return [c.value(facts, i) for i in range(n_sub_uavs) for c in self.columns]
@@ -256,16 +258,33 @@ def column_names(n_sub_uavs: int) -> list[str]:
     return [name for g in LAYOUT for name in g.names(n_sub_uavs)]
 
 
-def row(facts: StepFacts, n_sub_uavs: int) -> FloatArray:
-    """One log row, in :func:`column_names` order (floats)."""
-    numbers: list[float] = []
+#: one value call of a row: the column's value, the sub-UAV (None: not per sub-UAV),
+#: and the row's slice it fills
+_Slot = tuple[Callable[..., Any], int | None, int, int]  # a number or parts: ArrayLike
+
+
+@functools.cache
+def _row_slots(n_sub_uavs: int) -> tuple[tuple[_Slot, ...], int]:
+    """Every value call of a row in :func:`column_names` order, and the row's width."""
+    slots: list[_Slot] = []
+    start = 0
     for g in LAYOUT:
-        for v in g.values(facts, n_sub_uavs):
-            if isinstance(v, float | int):  # numpy float64 too: one number
-                numbers.append(v)
-            else:  # a column with parts: its numbers in order
-                numbers.extend(np.asarray(v, dtype=float).ravel().tolist())
-    return np.array(numbers, dtype=float)
+        for i in range(n_sub_uavs) if g.per_sub_uav else (None,):
+            for c in g.columns:
+                width = len(c.parts) or 1
+                slots.append((c.value, i, start, start + width))
+                start += width
+    return tuple(slots), start
+
+
+def row(facts: StepFacts, n_sub_uavs: int) -> FloatArray:
+    """One log row, in :func:`column_names` order (floats): each column's number, or
+    its parts' numbers in order, written into its slice of a preallocated row."""
+    slots, width = _row_slots(n_sub_uavs)
+    out = np.empty(width)
+    for value, i, start, stop in slots:
+        out[start:stop] = value(facts) if i is None else value(facts, i)
+    return out
 
 
 def column_docs() -> dict[str, str]:
