@@ -97,12 +97,6 @@ class ColumnGroup:
         subs = range(1, n_sub_uavs + 1)
         return [name for i in subs for c in self.columns for name in c.names(i)]
 
-    def values(self, facts: StepFacts, n_sub_uavs: int) -> list[object]:
-        """Each column's value, in :meth:`names` order (sub-UAV by sub-UAV)."""
-        if not self.per_sub_uav:
-            return [c.value(facts) for c in self.columns]
-        return [c.value(facts, i) for i in range(n_sub_uavs) for c in self.columns]
-
 
 def _expand(name: str, parts: tuple[str, ...], **fmt: object) -> list[str]:
     if not parts:
